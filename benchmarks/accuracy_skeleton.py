@@ -4,7 +4,7 @@ Clouds: the camera-facing half of every tube of (a) `skeleton.tubes.vine_skeleto
 vines and (b) the true skeletons of `vinedata.synth.generate_scan(preset="test")`
 scans (three vines each, dense canopy), 1 mm noise. Variants: the default (joint
 axis+radius fit, cycle closure), without cycle closure, and the pure point-to-line fit.
-Metrics (`skeleton.metrics.compare`, truth restricted to what the cloud shows):
+Metrics (`skeleton.evaluate.samples.compare`, truth restricted to what the cloud shows):
 precision / recall / F1 of skeleton samples within 1 cm, median radius error,
 predicted vs true clusters.
 
@@ -43,7 +43,7 @@ def clouds(n_vines: int, n_scans: int):
 
 def main(argv=None) -> int:
     from skeleton.graph import GraphSkeletonizer
-    from skeleton.metrics import compare, observed
+    from skeleton.evaluate.samples import compare, observed
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vines", type=int, default=5)

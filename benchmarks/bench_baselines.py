@@ -46,14 +46,14 @@ def main(argv=None) -> int:
 
     import numpy as np
 
-    from skeleton.evaluate import make_method
+    from skeleton.evaluate.runner import make_method
     from vinedata import format as F
-    from vinedata.clouds import cloud_scan_ids, load_scan_cloud
+    from vinedata.clouds.fusion import cloud_scan_ids, load_scan_cloud
 
     tmp = None
     clouds = args.clouds
     if clouds is None:
-        from vinedata.clouds import build_clouds
+        from vinedata.clouds.fusion import build_clouds
         from vinedata.synth import synthesize
 
         tmp = tempfile.TemporaryDirectory(prefix="bench_baselines_")

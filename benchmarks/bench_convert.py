@@ -81,8 +81,8 @@ def main(argv=None) -> int:
     ap.add_argument("--tmp", default=None, help="scratch folder (default: system temp)")
     args = ap.parse_args(argv)
 
-    from vinedata.convert import convert
-    from vinedata.raw import export_raw
+    from vinedata.release.convert import convert
+    from vinedata.release.raw import export_raw
     from vinedata.synth import synthesize
 
     work = Path(tempfile.mkdtemp(prefix="bench_convert.", dir=args.tmp))

@@ -29,9 +29,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from vinedata import format as F  # noqa: E402
-from vinedata.clouds import CloudParams, scan_cloud, surface_distance  # noqa: E402
+from vinedata.clouds.fusion import CloudParams, scan_cloud, surface_distance  # noqa: E402
 from vinedata.masks import degrade_edges, dilation_precision_curve, read_masks  # noqa: E402
-from vinedata.registration import common_motion, registration_errors  # noqa: E402
+from vinedata.clouds.registration import common_motion, registration_errors  # noqa: E402
 from vinedata.store import VineFile  # noqa: E402
 
 VARIANTS = {

@@ -9,7 +9,7 @@ import numpy as np
 
 from vinedata.atomic import atomic_path
 
-from .model import Skeleton
+from skeleton.model import Skeleton
 
 VIEWS = (("front (x–z)", 0, 2), ("top (x–y)", 0, 1))
 

@@ -24,7 +24,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra, minimum_spannin
 from scipy.sparse.linalg import spsolve
 from scipy.spatial import cKDTree
 
-from .model import Skeleton
+from skeleton.model import Skeleton
 
 # A vine is a few metres across; a cloud spanning more than this many "metres" was almost
 # certainly written in millimetres (the real release's raw clouds are), and every

@@ -22,7 +22,7 @@ from vinedata.errors import VineError
 from vinedata.skeleton_store import (A_METHOD_PARAMS, KIND, open_skeletons,  # noqa: F401
                                      read_skeleton_arrays)
 
-from .model import Skeleton
+from skeleton.model import Skeleton
 
 
 def read_cloud(path: str | os.PathLike) -> np.ndarray:
@@ -86,7 +86,7 @@ def _empty_ply(path: Path) -> bool:
 
 def scan_input(clouds_path: str | os.PathLike, scan_id: str) -> np.ndarray:
     """The skeleton input of a scan: its cane and cordon points from a clouds file."""
-    from vinedata.clouds import load_scan_cloud
+    from vinedata.clouds.fusion import load_scan_cloud
 
     return load_scan_cloud(clouds_path, scan_id).select(F.CANE, F.CORDON)
 

@@ -7,8 +7,8 @@ from typing import Any
 
 METHODS = {
     "graph": "skeleton.graph:GraphSkeletonizer",  # the paper's graph-and-refine (§IV-C)
-    "laplacian": "skeleton.laplacian:LaplacianSkeletonizer",  # Cao et al. 2010 baseline
-    "adtree": "skeleton.adtree:AdTreeSkeletonizer",  # Du et al. 2019, re-implemented
+    "laplacian": "skeleton.baselines.laplacian:LaplacianSkeletonizer",  # Cao et al. 2010 baseline
+    "adtree": "skeleton.baselines.adtree:AdTreeSkeletonizer",  # Du et al. 2019, re-implemented
 }
 
 

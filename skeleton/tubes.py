@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import Skeleton
+from skeleton.model import Skeleton
 
 
 def polyline(points, radius) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from skeleton.adtree import AdTreeSkeletonizer, delaunay_graph, keep_main_skeleton, shortest_path_tree
-from skeleton.laplacian import LaplacianSkeletonizer, two_nearest_links
+from skeleton.baselines.adtree import AdTreeSkeletonizer, delaunay_graph, keep_main_skeleton, shortest_path_tree
+from skeleton.baselines.laplacian import LaplacianSkeletonizer, two_nearest_links
 from skeleton.methods import get_method
 from vinedata.errors import VineError
 

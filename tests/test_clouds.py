@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 from vinedata import format as F
-from vinedata.clouds import (CloudParams, ScanCloud, build_clouds, cloud_scan_ids, export_ply,
+from vinedata.clouds.fusion import (CloudParams, ScanCloud, build_clouds, cloud_scan_ids, export_ply,
                              load_scan_cloud, overlap_filter, preview_png, scan_cloud,
                              validate_clouds,
                              select_scans, surface_distance, voxel_downsample)
 from vinedata.errors import VineError
 from vinedata.masks import write_masks_file
-from vinedata.registration import ICPParams, common_motion, pose_errors, register_scan
+from vinedata.clouds.registration import ICPParams, common_motion, pose_errors, register_scan
 from vinedata.store import DatasetWriter
 from vinedata.testing import tiny_scan
 
@@ -293,7 +293,7 @@ def test_workers_give_the_same_cloud(tiny_h5, tmp_path):
 
 
 def _synth_eval(path, sid, **kw):
-    from vinedata.registration import registration_errors
+    from vinedata.clouds.registration import registration_errors
     from vinedata.store import VineFile
 
     res = scan_cloud(path, sid, CloudParams(labels="truth", **kw))

@@ -17,15 +17,15 @@ import pytest
 from scipy import ndimage
 
 from vinedata import format as F
-from vinedata.annotations import (ImageLabels, LabelMap, _rle_string_counts, decode_rle,
+from vinedata.release.annotations import (ImageLabels, LabelMap, _rle_string_counts, decode_rle,
                                   encode_rle, fill_nonzero, rasterize_image)
 from vinedata.atomic import sha256_file
-from vinedata.calibration import (calibration_from_options, load_calibration,
+from vinedata.release.calibration import (calibration_from_options, load_calibration,
                                   save_calibration)
-from vinedata.convert import convert, staging_dir
+from vinedata.release.convert import convert, staging_dir
 from vinedata.errors import VineError
 from vinedata.labels import rasterize_polygons
-from vinedata.raw import discover, export_raw, parse_image_name
+from vinedata.release.raw import discover, export_raw, parse_image_name
 from vinedata.store import VineFile
 from vinedata.validate import validate
 
@@ -346,7 +346,7 @@ def test_coco_rle_round_trip_and_compressed_strings():
 
 
 def test_colour_masks_report_unknown_colours(tmp_path):
-    from vinedata.annotations import load_annotations
+    from vinedata.release.annotations import load_annotations
 
     (tmp_path / "colours.txt").write_text("0 0 0 Background\n147 203 131 Leaf\n9 9 9 Vine\n"
                                           "bad line\n")
@@ -365,7 +365,7 @@ def test_colour_masks_report_unknown_colours(tmp_path):
 def test_calibration_files_round_trip_and_reject_bad_input(tiny_h5, tmp_path):
     with VineFile(tiny_h5) as vf:
         cams = {p: vf.scan("scan000").camera(p) for p in F.PAIRS}
-    from vinedata.calibration import Calibration
+    from vinedata.release.calibration import Calibration
 
     for name in ("rig.yaml", "rig.json"):
         save_calibration(tmp_path / name, Calibration(cams))

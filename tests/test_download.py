@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vinedata.download import download, parse_manifest
+from vinedata.release.download import download, parse_manifest
 from vinedata.errors import VineError
 
 

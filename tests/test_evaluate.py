@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from skeleton.evaluate import evaluate, format_table, parse_methods, parse_scan_range, write_outputs
-from skeleton.gt_metrics import ground_truth_metrics, junction_recall, radius_relative_curve, truth_to_skeleton
+from skeleton.evaluate.runner import evaluate, format_table, parse_methods, parse_scan_range, write_outputs
+from skeleton.evaluate.truth import ground_truth_metrics, junction_recall, radius_relative_curve, truth_to_skeleton
 from skeleton.model import Skeleton
-from skeleton.reproject import reprojection_iou, scan_views
+from skeleton.evaluate.reproject import reprojection_iou, scan_views
 from vinedata.errors import VineError
 
 FAST = {"laplacian": {"max_points": 1500}, "adtree": {"max_points": 3000}}
@@ -19,7 +19,7 @@ FAST = {"laplacian": {"max_points": 1500}, "adtree": {"max_points": 3000}}
 @pytest.fixture(scope="module")
 def synth_clouds(tmp_path_factory):
     """One synthetic scan (preset `test`) and its fused clouds file."""
-    from vinedata.clouds import build_clouds
+    from vinedata.clouds.fusion import build_clouds
     from vinedata.synth import synthesize
 
     d = tmp_path_factory.mktemp("evalsynth")
@@ -124,7 +124,7 @@ def test_gt_metrics_known_answers():
     assert abs(g.median_radius_error_mm - 1.0) < 1e-6
     # Radius-relative curve: a 3 mm offset is 0.6 true radii, so F1 is 0 below t = 0.6
     # and 1 from there: area ~ 0.4.
-    from skeleton.metrics import sample_skeleton
+    from skeleton.evaluate.samples import sample_skeleton
 
     pp = sample_skeleton(pred)[0]
     tp, tr, _ = sample_skeleton(truth)
@@ -139,7 +139,7 @@ def test_gt_metrics_known_answers():
 
 
 def test_junction_precision_and_radius_bias_by_class():
-    from skeleton.gt_metrics import junction_precision, radius_bias_by_class
+    from skeleton.evaluate.truth import junction_precision, radius_bias_by_class
     from vinedata import format as F
 
     nodes = np.array([[0, 0, 0], [0.5, 0, 0], [1.0, 0, 0], [0.5, 0, 0.4]], float)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from vinedata import format as F
-from vinedata.clouds import write_scan_cloud
+from vinedata.clouds.fusion import write_scan_cloud
 from vinedata.errors import VineError
 from vinedata.testing import write_tiny_dataset
 
@@ -100,7 +100,7 @@ PIXEL_FOOTPRINT_M2 = (1.0 / 50) ** 2
 
 
 def test_voxel_count_known():
-    from vinedata.pw_export import voxel_count
+    from skeleton.vigor.export import voxel_count
 
     rng = np.random.default_rng(1)
     assert voxel_count(_voxel_points(17, 0, rng, per=5)) == 17
@@ -112,7 +112,7 @@ def test_voxel_count_known():
 
 
 def test_cane_pixels_and_area_known(tiny_h5):
-    from vinedata.pw_export import cane_pixel_count, cane_surface_area_m2, scan_masks
+    from skeleton.vigor.export import cane_pixel_count, cane_surface_area_m2, scan_masks
     from vinedata.store import VineFile
 
     with VineFile(tiny_h5) as vf:
@@ -132,7 +132,7 @@ def test_cane_pixels_and_area_known(tiny_h5):
 
 
 def test_resample_exact_size():
-    from vinedata.pw_export import resample_points
+    from skeleton.vigor.export import resample_points
 
     rng = np.random.default_rng(0)
     idx = resample_points(np.zeros((10, 3)), 4, rng)
@@ -147,7 +147,7 @@ def test_export_layout_features_and_dataset(tmp_path):
     import torch
     from torch.utils.data import DataLoader
 
-    from vinedata.pw_export import FEATURE_NAMES, KIND, PruningWeightDataset, export_pruning_weight
+    from skeleton.vigor.export import FEATURE_NAMES, KIND, PruningWeightDataset, export_pruning_weight
 
     p = write_vine_files(tmp_path, n=5)
     out = tmp_path / "pw.h5"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from skeleton.model import Skeleton
-from skeleton.reproject import (GREEN, ORANGE, RED, View, iou_counts, overlay, render_skeleton,
+from skeleton.evaluate.reproject import (GREEN, ORANGE, RED, View, iou_counts, overlay, render_skeleton,
                                 reprojection_iou, scan_views)
 from vinedata import format as F
 from vinedata.testing import look_pose

@@ -9,7 +9,7 @@ import pytest
 
 from skeleton import graph as G
 from skeleton.graph import GraphSkeletonizer
-from skeleton.metrics import compare, cycle_rank, observed
+from skeleton.evaluate.samples import compare, cycle_rank, observed
 from skeleton.model import Skeleton
 from skeleton.tubes import join, polyline, sample_visible, vine_skeleton
 

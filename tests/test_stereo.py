@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vinedata.errors import VineError
-from vinedata.stereo import (SGBMParams, depth_to_disparity, disparity_range,
+from vinedata.clouds.stereo import (SGBMParams, depth_to_disparity, disparity_range,
                              disparity_to_points, sgbm_disparity, transform)
 from vinedata.testing import tiny_scan
 

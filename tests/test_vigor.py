@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from skeleton.vigor import (FEATURES, KICHERER, MILLAN, OURS, VigorModel, drop_one,
+from skeleton.vigor.model import (FEATURES, KICHERER, MILLAN, OURS, VigorModel, drop_one,
                             evaluate_splits, feature_table, split_indices)
 from test_pw_export import (CORDON_VOXELS, PIXEL_FOOTPRINT_M2, PRED_CANE_PIXELS,
                             TRUE_CANE_PIXELS, cane_voxels_of, skeleton_len_of, write_vine_files)
@@ -168,7 +168,7 @@ def test_skeleton_length_computed_when_no_skeletons_file(tmp_path):
 
 
 def test_true_features_match_synthetic_truth(synth_h5):
-    from skeleton.vigor import TRUE_FEATURES, true_features
+    from skeleton.vigor.model import TRUE_FEATURES, true_features
     from vinedata.store import VineFile
 
     with VineFile(synth_h5) as vf:
@@ -186,9 +186,9 @@ def test_true_features_match_synthetic_truth(synth_h5):
 @pytest.mark.slow
 def test_synthetic_pipeline_end_to_end(tmp_path):
     """Six synthetic vines: synth -> clouds (true classes) -> features, report, export."""
-    from skeleton.vigor import CEILING, vigor_report
-    from vinedata.clouds import build_clouds
-    from vinedata.pw_export import PruningWeightDataset, export_pruning_weight
+    from skeleton.vigor.model import CEILING, vigor_report
+    from vinedata.clouds.fusion import build_clouds
+    from skeleton.vigor.export import PruningWeightDataset, export_pruning_weight
     from vinedata.synth import synthesize
 
     ds = synthesize(tmp_path / "s.h5", n_scans=6, seed=2, preset="test")
@@ -202,7 +202,7 @@ def test_synthetic_pipeline_end_to_end(tmp_path):
     assert 0.5 < means["skeleton_length_m"] < 200 and means["cane_pixels"] > 1000
     assert 0.7 < means["pole_distance_m"] < 1.4
     t = feature_table(ds, clouds)
-    from skeleton.vigor import true_feature_table
+    from skeleton.vigor.model import true_feature_table
 
     Xt = true_feature_table(ds, t.scan_ids)
     # the synthetic weight is cane volume x density + a few % noise

@@ -51,7 +51,7 @@ def make_cli_class():
     import torch
     from lightning.pytorch.cli import LightningCLI
 
-    from .predict import MasksFileWriter
+    from training.predict import MasksFileWriter
 
     class VineCLI(LightningCLI):
         def _prepare_subcommand_parser(self, klass, subcommand, **kwargs):
@@ -97,8 +97,8 @@ def run_lightning(argv: list[str], run: bool = True):
     builds the model, datamodule and trainer); returns the CLI object."""
     from lightning.pytorch.cli import SaveConfigCallback
 
-    from .data import VineDataModule
-    from .module import SegModule
+    from training.data import VineDataModule
+    from training.module import SegModule
 
     VineCLI = make_cli_class()
     if argv and argv[0] == "predict":
@@ -125,7 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stdout.write(HELP)
         return 0 if argv else 2
     if argv[0] == "compare":
-        from .compare import main as compare_main
+        from training.compare import main as compare_main
         return compare_main(argv[1:])
     if argv[0] not in LIGHTNING:
         sys.stderr.write(HELP.splitlines()[0] + f"\nvine train: error: unknown command {argv[0]!r}\n")

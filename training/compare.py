@@ -30,7 +30,7 @@ MODELS = ("fcn", "unet", "bisenet", "segformer")
 def run_one(data: str, out: Path, model: str, augment: str, variant: str,
             epochs: int | None, overrides: list[str]) -> dict:
     """Fit one model with one preset, test its best checkpoint, return the test scores."""
-    from .cli import run_lightning
+    from training.cli import run_lightning
 
     name = f"{model}-{augment}"
     done = out / "runs" / name / "result.json"
@@ -125,8 +125,8 @@ def compare(data: str, out: str | Path, models: Sequence[str] = MODELS,
             augments: Sequence[str] = ("geometric",), variant: str = "quick",
             epochs: int | None = None, overrides: Sequence[str] = ()) -> list[dict]:
     """Train and test each model x preset; write the table and the figure; return the rows."""
-    from .augment import PRESETS
-    from .models import list_models
+    from training.augment import PRESETS
+    from training.models import list_models
 
     if not Path(data).is_file():
         raise VineError(f"{data}: no such file")

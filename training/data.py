@@ -25,7 +25,7 @@ from vinedata.errors import VineError
 from vinedata.store import VineFile
 from vinedata.torch_data import ImageRef, LabelledImages, ScanImages, labelled_images
 
-from .augment import PRESETS, apply, train_transform
+from training.augment import PRESETS, apply, train_transform
 
 STAGES = ("train", "val", "test")
 

@@ -19,7 +19,7 @@ from torchmetrics.classification import MulticlassStatScores
 
 from vinedata import format as F
 
-from .models import create_model
+from training.models import create_model
 
 STAGES = ("fit_", "val_", "test_")  # ModuleDict keys ("train" is a Module attribute)
 STAGE_KEY = {"train": "fit_", "val": "val_", "test": "test_"}

@@ -96,8 +96,8 @@ def predict_file(ckpt_path: str | os.PathLike, dataset: str | os.PathLike, out: 
     `vine train predict`, used by `vine demo`)."""
     import lightning as L
 
-    from .data import VineDataModule
-    from .module import SegModule
+    from training.data import VineDataModule
+    from training.module import SegModule
 
     if not Path(ckpt_path).is_file():
         raise VineError(f"{ckpt_path}: no such checkpoint")
@@ -115,7 +115,7 @@ def load_model(ckpt_path: str | os.PathLike):
     """A SegModule from a checkpoint, in eval mode, on the CPU."""
     import torch
 
-    from .module import SegModule
+    from training.module import SegModule
 
     try:
         model = SegModule.load_from_checkpoint(str(ckpt_path), map_location="cpu")

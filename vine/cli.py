@@ -11,8 +11,16 @@ GROUPS = {
     "data": ("vinedata.cli", "dataset files: synth, download, convert, info, check, show, clouds, export-pw"),
     "train": ("training.cli", "segmentation: fit, validate, test, predict (LightningCLI), compare"),
     "skeleton": ("skeleton.cli", "skeletons: run, batch, evaluate, show"),
-    "vigor": ("skeleton.vigor_cli", "pruning-weight model: evaluate"),
+    "vigor": ("skeleton.vigor.cli", "pruning-weight model: evaluate"),
     "demo": ("vine.demo", "the whole pipeline on a small synthetic set, ending in a report"),
+}
+
+# Commands a group shows whose code lives in a package above it: `vine data export-pw` reads
+# skeletons and computes vigor features, so it lives in skeleton.vigor (vinedata imports
+# neither skeleton nor training).
+EXTRA = {
+    "data": {"export-pw": ("skeleton.vigor.commands.export_pw",
+                           "training data for learned pruning-weight predictors")},
 }
 
 USAGE = "usage: vine {" + ",".join(GROUPS) + "} ...\n"
@@ -39,7 +47,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         mod = importlib.import_module(GROUPS[group][0])
-        return int(mod.main(rest) or 0)
+        extra = {"extra": EXTRA[group]} if group in EXTRA else {}
+        return int(mod.main(rest, **extra) or 0)
     except VineError as e:
         if os.environ.get("VINE_DEBUG"):
             raise

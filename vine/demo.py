@@ -19,7 +19,7 @@ from typing import Any, Sequence
 
 from vinedata.errors import VineError
 
-from .report import Report, Section, Table
+from vine.report import Report, Section, Table
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_CKPT = REPO / "checkpoints" / "unet-synth.ckpt"
@@ -49,7 +49,7 @@ class Runner:
 
     def __call__(self, title: str, argv: Sequence[str], *, parse_json: bool = False,
                  section: Section | None = None) -> tuple[Section, Any]:
-        from .cli import main
+        from vine.cli import main
 
         cmd = "vine " + " ".join(shlex.quote(str(a)) for a in argv)
         sys.stderr.write(f"\n== {title}\n$ {cmd}\n")

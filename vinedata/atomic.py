@@ -11,7 +11,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
-from .errors import VineError
+from vinedata.errors import VineError
 
 
 def check_writable(path: str | os.PathLike, overwrite: bool = False) -> Path:

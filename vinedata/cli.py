@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from .cli_util import run_group
+from vinedata.cli_util import run_group
 
 COMMANDS = {
     "synth": ("vinedata.commands.synth", "render synthetic scans with full ground truth"),
@@ -15,10 +15,10 @@ COMMANDS = {
     "check": ("vinedata.commands.check", "validate a dataset file completely"),
     "show": ("vinedata.commands.show", "write PNG figures of one scan"),
     "clouds": ("vinedata.commands.clouds", "stereo to fused, class-labelled point clouds"),
-    "export-pw": ("vinedata.commands.export_pw", "training data for learned pruning-weight predictors"),
 }
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, extra: dict[str, tuple[str, str]] | None = None) -> int:
+    """`extra` adds commands whose code lives above vinedata (vine/cli.py passes export-pw)."""
     return run_group("vine data", "Dataset files: create, convert, inspect, derive clouds.",
-                     COMMANDS, argv)
+                     {**COMMANDS, **(extra or {})}, argv)

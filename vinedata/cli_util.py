@@ -1,4 +1,4 @@
-"""Shared command-line plumbing: subcommand dispatch, JSON output, progress bars.
+"""Shared command-line plumbing: subcommand dispatch, JSON output, common options.
 
 Each subcommand lives in its own module exposing `add_arguments(parser)` and
 `run(args) -> int`; heavy imports happen inside `run`, so `--help` stays fast.
@@ -10,11 +10,9 @@ import argparse
 import importlib
 import json
 import sys
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
-from tqdm import tqdm
-
-from .format import encode_json
+from vinedata.format import encode_json
 
 
 def run_group(prog: str, description: str, commands: dict[str, tuple[str, str]],
@@ -39,13 +37,6 @@ def print_json(obj: Any) -> None:
     """Print one JSON document to stdout (numpy scalars and arrays allowed)."""
     sys.stdout.write(json.dumps(json.loads(encode_json(obj)), indent=2) + "\n")
 
-
-def progress(iterable: Iterable | None = None, **kw) -> tqdm:
-    """A progress bar on stderr; quiet when stderr is not a terminal unless asked."""
-    kw.setdefault("file", sys.stderr)
-    kw.setdefault("dynamic_ncols", True)
-    kw.setdefault("mininterval", 0.5)
-    return tqdm(iterable, **kw)
 
 
 def add_overwrite(p: argparse.ArgumentParser) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import format as F
+from vinedata import format as F
 
 # Class colours for overlays (background transparent).
 CLASS_COLOURS = np.array([
@@ -30,7 +30,7 @@ def _plt():
 
 
 def _save(fig, path: Path) -> Path:
-    from .atomic import atomic_path
+    from vinedata.atomic import atomic_path
 
     with atomic_path(path, overwrite=True) as tmp:
         fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
@@ -93,8 +93,8 @@ def skeleton_figure(sk: dict[str, np.ndarray], path: Path, title: str = "") -> P
 def scan_figures(dataset: str | os.PathLike, scan_id: str, out_dir: str | os.PathLike,
                  position: int = 3) -> list[Path]:
     """Write left images, mask overlays, disparity and (if known) the true skeleton."""
-    from .errors import VineError
-    from .store import VineFile
+    from vinedata.errors import VineError
+    from vinedata.store import VineFile
 
     plt = _plt()
     out = Path(out_dir)

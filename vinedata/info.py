@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from . import format as F
-from .store import VineFile
+from vinedata import format as F
+from vinedata.store import VineFile
 
 
 def summarize(path: str | os.PathLike) -> dict[str, Any]:

@@ -11,8 +11,8 @@ from typing import Iterable
 import cv2
 import numpy as np
 
-from . import format as F
-from .errors import VineError
+from vinedata import format as F
+from vinedata.errors import VineError
 
 # Where polygons overlap, the class drawn last wins: cane over everything, leaf over cordon
 # and post (the release's annotation rule); sign and post below.

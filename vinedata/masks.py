@@ -14,9 +14,9 @@ from typing import Mapping
 import h5py
 import numpy as np
 
-from . import format as F
-from .atomic import sha256_file
-from .errors import FormatError, VineError
+from vinedata import format as F
+from vinedata.atomic import sha256_file
+from vinedata.errors import FormatError, VineError
 
 KIND = "masks"
 
@@ -127,7 +127,7 @@ def dilation_precision_curve(pred_masks, true_masks, cutoffs=(1, 2, 3, 4, 5),
 # --- masks files --------------------------------------------------------------------------
 
 def _open_masks(path: str | os.PathLike) -> h5py.File:
-    from .store import open_derived
+    from vinedata.store import open_derived
 
     return open_derived(path, KIND, "expected a file from 'vine train predict'")
 
@@ -180,7 +180,7 @@ class MasksWriter:
         self._ds = None
 
     def __enter__(self) -> "MasksWriter":
-        from .store import VineFile, atomic_h5, write_root_attrs
+        from vinedata.store import VineFile, atomic_h5, write_root_attrs
 
         self._ds = VineFile(self.dataset_path)
         digest = sha256_file(self.dataset_path)
@@ -211,7 +211,7 @@ class MasksWriter:
             raise VineError(f"masks for scan {scan_id} pair {pair}: expected class ids 0..255, "
                             f"got dtype {m.dtype}")
         m = m.astype(np.uint8)
-        from .store import ensure_room
+        from vinedata.store import ensure_room
 
         ensure_room(self._f, m.nbytes + (0 if probabilities is None else
                                           np.asarray(probabilities).size * 2))
@@ -260,7 +260,7 @@ def mask_scores(dataset_path: str | os.PathLike, masks_path: str | os.PathLike) 
     left out). A class absent from both prediction and truth gets NaN and is left out of
     the macro mean, as in training's metrics.
     """
-    from .store import VineFile
+    from vinedata.store import VineFile
 
     n = len(F.CLASSES)
     conf = np.zeros((n, n), np.int64)  # truth x prediction

@@ -14,8 +14,8 @@ import os
 
 import numpy as np
 
-from . import format as F
-from .errors import FormatError, VineError
+from vinedata import format as F
+from vinedata.errors import FormatError, VineError
 
 KIND = "skeletons"
 A_METHOD_PARAMS = F.A_PARAMS
@@ -23,7 +23,7 @@ A_METHOD_PARAMS = F.A_PARAMS
 
 def open_skeletons(path: str | os.PathLike):
     """Open a skeletons file for reading (an h5py.File), checking its format and kind."""
-    from .store import open_derived
+    from vinedata.store import open_derived
 
     return open_derived(path, KIND, "expected output of 'vine skeleton batch'")
 

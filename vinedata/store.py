@@ -16,9 +16,9 @@ from typing import Any, Iterator
 import h5py
 import numpy as np
 
-from . import format as F
-from .atomic import atomic_path
-from .errors import FormatError, VineError
+from vinedata import format as F
+from vinedata.atomic import atomic_path
+from vinedata.errors import FormatError, VineError
 
 
 def open_h5(path: str | os.PathLike, mode: str = "r") -> h5py.File:

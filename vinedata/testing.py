@@ -10,8 +10,8 @@ import os
 
 import numpy as np
 
-from . import format as F
-from .store import DatasetWriter
+from vinedata import format as F
+from vinedata.store import DatasetWriter
 
 
 def look_pose(position: np.ndarray, forward: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:

@@ -12,9 +12,9 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from . import format as F
-from .errors import VineError
-from .store import VineFile
+from vinedata import format as F
+from vinedata.errors import VineError
+from vinedata.store import VineFile
 
 
 @dataclass(frozen=True)

@@ -10,9 +10,9 @@ from typing import Callable
 import h5py
 import numpy as np
 
-from . import format as F
-from .errors import VineError
-from .store import open_h5
+from vinedata import format as F
+from vinedata.errors import VineError
+from vinedata.store import open_h5
 
 
 def _check_pose_stack(poses: np.ndarray, where: str, problems: list[str]) -> None:
@@ -215,7 +215,7 @@ def validate(path: str | os.PathLike) -> list[str]:
     kind = f.attrs.get(F.A_KIND, "dataset")
     if kind == "clouds":
         f.close()
-        from .clouds import validate_clouds
+        from vinedata.clouds.fusion import validate_clouds
 
         return validate_clouds(path)
     with f:

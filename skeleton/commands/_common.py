@@ -9,7 +9,7 @@ from contextlib import contextmanager
 
 
 def add_method_args(p: argparse.ArgumentParser) -> None:
-    from ..methods import METHODS
+    from skeleton.methods import METHODS
 
     p.add_argument("--method", default="graph", choices=sorted(METHODS),
                    help="skeletonization method (default: graph, the paper's)")
@@ -51,7 +51,7 @@ def make_method(name: str, params: dict):
 
     from vinedata.errors import VineError
 
-    from ..methods import METHODS, get_method
+    from skeleton.methods import METHODS, get_method
 
     try:
         return get_method(name, **params)

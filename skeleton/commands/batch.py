@@ -13,7 +13,7 @@ import argparse
 from vinedata.cli_util import add_json, add_overwrite, print_json
 from vinedata.parallel import map_jobs
 
-from ._common import add_method_args
+from skeleton.commands._common import add_method_args
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -35,8 +35,8 @@ def scan_job(job):
     import time
     import warnings
 
-    from ..io import scan_input
-    from ._common import make_method
+    from skeleton.io import scan_input
+    from skeleton.commands._common import make_method
 
     clouds, sid, method, params = job
     pts = scan_input(clouds, sid)
@@ -56,13 +56,13 @@ def run(args: argparse.Namespace) -> int:
 
     from vinedata import format as F
     from vinedata.atomic import check_writable, sha256_file
-    from vinedata.cli_util import progress
-    from vinedata.clouds import cloud_scan_ids, select_scans
+    from vinedata.progress import progress
+    from vinedata.clouds.fusion import cloud_scan_ids, select_scans
     from vinedata.errors import VineError
     from vinedata.store import atomic_h5, open_h5, write_root_attrs
 
-    from ..io import KIND, open_skeletons, write_skeleton_group
-    from ._common import group_name, make_method, method_params
+    from skeleton.io import KIND, open_skeletons, write_skeleton_group
+    from skeleton.commands._common import group_name, make_method, method_params
 
     clouds, out = Path(args.clouds), Path(args.out)
     if args.workers < 1:

@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from vinedata.atomic import check_writable
     from vinedata.errors import VineError
 
-    from ..evaluate import evaluate, format_table, output_names, parse_methods, write_outputs
+    from skeleton.evaluate.runner import evaluate, format_table, output_names, parse_methods, write_outputs
 
     methods = parse_methods(args.methods)
     for path, what in ((args.dataset, "dataset"), (args.clouds, "clouds"), (args.masks, "masks"),

@@ -7,7 +7,7 @@ import sys
 
 from vinedata.cli_util import add_json, add_overwrite, print_json
 
-from ._common import add_method_args
+from skeleton.commands._common import add_method_args
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -27,8 +27,8 @@ def run(args: argparse.Namespace) -> int:
     from vinedata.atomic import check_writable
     from vinedata.errors import VineError
 
-    from ..io import read_cloud
-    from ._common import collected_warnings, make_method, method_params, warning_lines
+    from skeleton.io import read_cloud
+    from skeleton.commands._common import collected_warnings, make_method, method_params, warning_lines
 
     out = Path(args.out)
     if out.suffix.lower() not in (".npz", ".ply", ".json"):

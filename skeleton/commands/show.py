@@ -28,9 +28,9 @@ def run(args: argparse.Namespace) -> int:
     from vinedata.atomic import check_writable
     from vinedata.errors import VineError
 
-    from ..figures import skeleton_png
-    from ..io import load_batch_skeleton, read_cloud, scan_input, skeleton_methods
-    from ..model import Skeleton
+    from skeleton.figures import skeleton_png
+    from skeleton.io import load_batch_skeleton, read_cloud, scan_input, skeleton_methods
+    from skeleton.model import Skeleton
 
     out = Path(args.out)
     if out.suffix.lower() != ".png":
@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     cloud = None
     if args.cloud:
         if _is_h5(args.cloud):
-            from vinedata.clouds import cloud_scan_ids
+            from vinedata.clouds.fusion import cloud_scan_ids
 
             scan = scan or next(iter(cloud_scan_ids(args.cloud)), None)
             if scan is None:

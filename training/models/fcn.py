@@ -13,7 +13,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .registry import register
+from training.models.registry import register
 
 
 def vgg_stage(cin: int, cout: int, n: int = 2) -> nn.Sequential:

@@ -14,7 +14,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .registry import register
+from training.models.registry import register
 
 
 class OverlapPatchEmbed(nn.Module):

@@ -12,7 +12,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .registry import register
+from training.models.registry import register
 
 
 def double_conv(cin: int, cout: int) -> nn.Sequential:

@@ -11,7 +11,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..validate import validate
+    from vinedata.validate import validate
 
     problems = validate(args.file)
     if len(problems) == 1:

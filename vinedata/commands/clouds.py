@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli_util import add_json, add_overwrite, print_json
+from vinedata.cli_util import add_json, add_overwrite, print_json
 
 
 def _nonneg_float(s: str) -> float:
@@ -52,8 +52,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ..clouds import build_clouds, cloud_scan_ids, export_ply, load_scan_cloud, preview_png
-    from ..errors import VineError
+    from vinedata.clouds.fusion import build_clouds, cloud_scan_ids, export_ply, load_scan_cloud, preview_png
+    from vinedata.errors import VineError
 
     for d in (args.ply_dir, args.preview):
         # figure and PLY folders are created, like `vine data show --out`; a missing parent

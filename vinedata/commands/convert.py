@@ -5,15 +5,15 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..cli_util import add_json, add_overwrite, print_json
-from ..errors import VineError
+from vinedata.cli_util import add_json, add_overwrite, print_json
+from vinedata.errors import VineError
 
 
 def parse_pair_cameras(spec: str | None) -> dict[str, tuple[int, int]] | None:
     """'side=0,1 down=2,3' -> {"side": (0, 1), "down": (2, 3)}."""
     if not spec:
         return None
-    from ..format import PAIRS
+    from vinedata.format import PAIRS
 
     out = {}
     for item in spec.replace(";", " ").split():
@@ -81,8 +81,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calibration import calibration_from_options
-    from ..convert import convert
+    from vinedata.release.calibration import calibration_from_options
+    from vinedata.release.convert import convert
 
     cal = args.calibration
     pair_cameras = parse_pair_cameras(args.pair_cameras)

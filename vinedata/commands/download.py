@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli_util import add_json, print_json
+from vinedata.cli_util import add_json, print_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ..download import download
+    from vinedata.release.download import download
 
     dest = Path(args.dest)
     created = not dest.exists()

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli_util import add_overwrite
+from vinedata.cli_util import add_overwrite
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -25,8 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..raw import export_raw
-    from .convert import parse_pair_cameras
+    from vinedata.release.raw import export_raw
+    from vinedata.commands.convert import parse_pair_cameras
 
     out = export_raw(args.dataset, args.outdir, naming=args.naming, labels=args.labels,
                      pruning_key=args.pruning_key,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli_util import add_json, print_json
+from vinedata.cli_util import add_json, print_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -13,7 +13,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..info import summarize
+    from vinedata.info import summarize
 
     s = summarize(args.file)
     if args.json:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli_util import add_json, print_json
+from vinedata.cli_util import add_json, print_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -16,9 +16,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..errors import VineError
-    from ..figures import scan_figures
-    from ..store import VineFile
+    from vinedata.errors import VineError
+    from vinedata.figures import scan_figures
+    from vinedata.store import VineFile
 
     scan = args.scan
     if scan is None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli_util import add_json, add_overwrite, print_json
+from vinedata.cli_util import add_json, add_overwrite, print_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -25,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
-    from ..synth import install_interrupt_handlers, synthesize
+    from vinedata.synth import install_interrupt_handlers, synthesize
 
     install_interrupt_handlers()
 

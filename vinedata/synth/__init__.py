@@ -23,7 +23,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .. import format as F
+from vinedata import format as F
 
 GENERATOR_VERSION = 1
 
@@ -46,8 +46,8 @@ COMMON = dict(
 
 def preset_params(preset: str, **overrides) -> dict[str, Any]:
     """The full parameter set of a preset with overrides applied."""
-    from .growth import CANE_DENSITY_KG_M3
-    from ..errors import VineError
+    from vinedata.synth.growth import CANE_DENSITY_KG_M3
+    from vinedata.errors import VineError
 
     if preset not in PRESETS:
         raise VineError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
@@ -72,7 +72,7 @@ def instance_polygons(classes: np.ndarray, instances: np.ndarray, epsilon_px: fl
     """Per-instance polygons of one image, each outlined on its own crop (fast)."""
     from scipy import ndimage
 
-    from ..labels import mask_to_polygons
+    from vinedata.labels import mask_to_polygons
 
     inst = np.where(classes > 0, instances, 0)
     # background-class things (ground, wires) carry instance 0; foreground instance 0 cannot
@@ -100,9 +100,9 @@ def generate_scan(index: int, seed: int, preset: str = "small",
     `labelled`: 14 flags (side positions 0-6, then down) choosing which images carry
     labels; default all. The returned scan's `extra` holds the scene (for tests).
     """
-    from .cameras import rig
-    from .growth import build_scene, skeleton_arrays
-    from .render import build_raycaster, render_pair
+    from vinedata.synth.cameras import rig
+    from vinedata.synth.growth import build_scene, skeleton_arrays
+    from vinedata.synth.render import build_raycaster, render_pair
 
     p = preset_params(preset, **overrides)
     rng = scan_rng(seed, index)
@@ -170,7 +170,7 @@ def generate_scan(index: int, seed: int, preset: str = "small",
 
 def labelled_plan(n_scans: int, seed: int, fraction: float) -> np.ndarray:
     """(n_scans, 14) flags: exactly round(fraction * images) labelled images, chosen at random."""
-    from ..errors import VineError
+    from vinedata.errors import VineError
 
     if not 0.0 <= fraction <= 1.0 or math.isnan(fraction):
         raise VineError(f"--labelled-fraction must be in [0, 1], got {fraction}")
@@ -229,10 +229,10 @@ def synthesize(out: str | os.PathLike, n_scans: int, seed: int, preset: str = "s
                workers: int = 1, overwrite: bool = False, labelled_fraction: float = 1.0,
                progress: bool = False, **overrides) -> Path:
     """Render `n_scans` scans into a dataset file, written atomically; returns its path."""
-    from ..atomic import check_writable
-    from ..cli_util import progress as bar
-    from ..errors import VineError
-    from ..store import DatasetWriter
+    from vinedata.atomic import check_writable
+    from vinedata.progress import progress as bar
+    from vinedata.errors import VineError
+    from vinedata.store import DatasetWriter
 
     if n_scans < 1:
         raise VineError(f"--scans must be at least 1, got {n_scans}")

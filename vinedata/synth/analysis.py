@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import format as F
+from vinedata import format as F
 
 
 def _samples(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray,

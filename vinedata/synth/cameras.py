@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import format as F
+from vinedata import format as F
 
 FULL_WIDTH, FULL_HEIGHT = 2448, 2048
 FULL_FX = 2320.0

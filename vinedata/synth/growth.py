@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import format as F
-from .mesh import tube_mesh
+from vinedata import format as F
+from vinedata.synth.mesh import tube_mesh
 
 # Fresh dormant cane wood, kg/m^3 (see dataset_cards/vine-synth.md for the source).
 CANE_DENSITY_KG_M3 = 950.0

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
-from .. import format as F
-from .growth import VineScene
-from .mesh import tube_mesh
+from vinedata import format as F
+from vinedata.synth.growth import VineScene
+from vinedata.synth.mesh import tube_mesh
 
 # Texture amplitude per class: shaggy cordon bark varies most, sign plates least.
 TEXTURE = {F.BACKGROUND: 0.5, F.CANE: 0.3, F.CORDON: 0.55, F.POST: 0.35, F.LEAF: 0.3, F.SIGN: 0.05}

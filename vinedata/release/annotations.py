@@ -23,8 +23,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import format as F
-from .labels import PAINT_ORDER, rasterize_polygons
+from vinedata import format as F
+from vinedata.labels import PAINT_ORDER, rasterize_polygons
 
 ImageKey = tuple[str, int, int]  # (scan id, raw camera number, slider position)
 
@@ -271,7 +271,7 @@ def _add(index: dict, key: ImageKey, ann: ImageLabels, problems: list[Problem]) 
 
 def read_coco(path: Path, labels: LabelMap, index: dict, problems: list[Problem]) -> None:
     """CVAT's COCO export: polygons (flat [x1, y1, x2, y2, ...] lists) or RLE masks."""
-    from .raw import parse_image_name
+    from vinedata.release.raw import parse_image_name
 
     doc = json.loads(path.read_text())
     cats = {}
@@ -324,7 +324,7 @@ def read_coco(path: Path, labels: LabelMap, index: dict, problems: list[Problem]
 def read_labelme(path: Path, labels: LabelMap, index: dict, problems: list[Problem],
                  doc: dict | None = None) -> None:
     """One labelme JSON; shapes flagged `hole` cut holes in the shape of their group_id."""
-    from .raw import parse_image_name
+    from vinedata.release.raw import parse_image_name
 
     doc = doc if doc is not None else json.loads(path.read_text())
     key = parse_image_name(str(doc.get("imagePath") or "")) or parse_image_name(path.stem + ".png")
@@ -430,7 +430,7 @@ def load_annotations(sources: list[str | os.PathLike], labels: LabelMap
     A .json is COCO if it has `images` and `annotations`, labelme if it has `shapes`
     (other JSON is ignored); a .txt is a colour table for the .png masks in its folder tree.
     """
-    from .raw import parse_image_name
+    from vinedata.release.raw import parse_image_name
 
     index: dict[ImageKey, ImageLabels] = {}
     problems: list[Problem] = []

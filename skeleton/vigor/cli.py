@@ -7,7 +7,7 @@ from typing import Sequence
 from vinedata.cli_util import run_group
 
 COMMANDS = {
-    "evaluate": ("skeleton.commands.vigor_evaluate",
+    "evaluate": ("skeleton.vigor.commands.evaluate",
                  "Table I: the five-feature model against the prior-work baselines, 100 splits"),
 }
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from vinedata import format as F
 
-from .model import Skeleton
+from skeleton.model import Skeleton
 
 __all__ = ["View", "render_skeleton", "clip_segments", "iou_counts", "overlay",
            "scan_views", "reprojection_iou", "ScanIoU", "DEFAULT_MASK_CLASSES"]

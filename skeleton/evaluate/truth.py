@@ -17,7 +17,7 @@ radius). Then:
 
 Stereo sees only part of a vine (and parts of its neighbours), so every metric is taken
 against the *observable* truth: true edges with cloud points within their radius plus a
-margin (`skeleton.metrics.observed`); visible canes of neighbour vines are part of it.
+margin (`skeleton.evaluate.samples.observed`); visible canes of neighbour vines are part of it.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .model import Skeleton
+from skeleton.model import Skeleton
 
 __all__ = ["truth_to_skeleton", "precision_recall", "radius_relative_curve",
            "junction_recall", "junction_precision", "radius_bias_by_class", "GTMetrics",
@@ -113,7 +113,7 @@ def radius_bias_by_class(pred: Skeleton, truth: Skeleton, edge_class: np.ndarray
     The largest radius nearby is what the rendered model shows there, so a thick cylinder
     laid over the wood counts even when hair-thin filaments run beside it.
     """
-    from .metrics import sample_skeleton
+    from skeleton.evaluate.samples import sample_skeleton
 
     if len(pred.edges) == 0 or len(truth.edges) == 0:
         return {}
@@ -158,10 +158,10 @@ def ground_truth_metrics(pred: Skeleton, truth: Skeleton, cloud: np.ndarray | No
     """All ground-truth metrics of one predicted skeleton against the observable truth.
 
     Precision/recall/F1 within `tol_m` and the median radius error are engineer E's
-    `skeleton.metrics.compare` (the same numbers the graph method's tests assert), on the
-    truth restricted by `skeleton.metrics.observed` to edges the cloud shows.
+    `skeleton.evaluate.samples.compare` (the same numbers the graph method's tests assert), on the
+    truth restricted by `skeleton.evaluate.samples.observed` to edges the cloud shows.
     """
-    from .metrics import compare, observed, sample_skeleton
+    from skeleton.evaluate.samples import compare, observed, sample_skeleton
 
     seen = observed(truth, cloud, margin_m=support_m) if cloud is not None else truth
     base = compare(pred, seen, tol_m=tol_m, step_m=step_m)

@@ -2,8 +2,8 @@
 
 For every scan of a clouds file and every method: skeletonize the scan's cane + cordon
 points, count clusters, render the skeleton into the scan's labelled images for the
-reprojection IoU (`skeleton.reproject`), and, where the dataset holds a true skeleton,
-score it against the truth (`skeleton.gt_metrics`). Results are one row per scan and
+reprojection IoU (`skeleton.evaluate.reproject`), and, where the dataset holds a true skeleton,
+score it against the truth (`skeleton.evaluate.truth`). Results are one row per scan and
 method, means per method, a Fig. 7-style figure and Fig. 6-style overlay pictures.
 
 Method names: the registry's (`graph`, `laplacian`, `adtree`), `graph-nocycles` (the
@@ -28,9 +28,9 @@ from vinedata import format as F
 from vinedata.atomic import atomic_path
 from vinedata.errors import VineError
 
-from .gt_metrics import ground_truth_metrics, truth_to_skeleton
-from .model import Skeleton
-from .reproject import DEFAULT_MASK_CLASSES, overlay, render_skeleton, reprojection_iou, scan_views
+from skeleton.evaluate.truth import ground_truth_metrics, truth_to_skeleton
+from skeleton.model import Skeleton
+from skeleton.evaluate.reproject import DEFAULT_MASK_CLASSES, overlay, render_skeleton, reprojection_iou, scan_views
 
 __all__ = ["METHOD_VARIANTS", "make_method", "parse_methods", "parse_scan_range",
            "evaluate", "summarize", "format_table", "plot_comparison", "Evaluation"]
@@ -60,7 +60,7 @@ def parse_methods(text: str | Sequence[str]) -> list[str]:
 
 def make_method(name: str, **params):
     """A skeletonizer for a method name (variants included); `truth` has none."""
-    from .methods import get_method
+    from skeleton.methods import get_method
 
     base, fixed = METHOD_VARIANTS[name]
     return get_method(base, **{**fixed, **params})
@@ -120,8 +120,8 @@ def evaluate(dataset_path, clouds_path, methods: Sequence[str] = DEFAULT_METHODS
     `skeletons_path`: a skeletons file (`vine skeleton batch`); methods stored there for a
     scan are read instead of run again (their seconds are then NaN).
     """
-    from vinedata.cli_util import progress
-    from vinedata.clouds import check_clouds_of, cloud_scan_ids, load_scan_cloud
+    from vinedata.progress import progress
+    from vinedata.clouds.fusion import check_clouds_of, cloud_scan_ids, load_scan_cloud
     from vinedata.store import VineFile
 
     methods = parse_methods(methods)
@@ -131,7 +131,7 @@ def evaluate(dataset_path, clouds_path, methods: Sequence[str] = DEFAULT_METHODS
     runners = {m: make_method(m, **method_params.get(m, {})) for m in methods if m != TRUTH}
     stored: dict[str, list[str]] = {}
     if skeletons_path is not None:
-        from .io import skeleton_methods
+        from skeleton.io import skeleton_methods
 
         stored = skeleton_methods(skeletons_path)
     ds = VineFile(dataset_path, kind="dataset")
@@ -173,7 +173,7 @@ def evaluate(dataset_path, clouds_path, methods: Sequence[str] = DEFAULT_METHODS
                     continue
                 skel = truth
             elif m in stored.get(sid, ()):
-                from .io import load_batch_skeleton
+                from skeleton.io import load_batch_skeleton
 
                 skel = load_batch_skeleton(skeletons_path, sid, m)
             else:

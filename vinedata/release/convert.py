@@ -1,4 +1,4 @@
-"""`vine data convert`: the lab's raw layout (vinedata.raw) into a v1 dataset file.
+"""`vine data convert`: the lab's raw layout (vinedata.release.raw) into a v1 dataset file.
 
 Per scan, in worker processes: read the 28 rectified PNGs (BGR on disk, RGB in the
 file), the disparities, and the annotations of the left images; write the scan to its
@@ -27,14 +27,13 @@ from typing import Callable
 import h5py
 import numpy as np
 
-from . import format as F
-from .annotations import ImageLabels, LabelMap, Problem, load_annotations, rasterize_image
-from .atomic import atomic_path, check_writable
-from .calibration import DEFAULT_PAIR_CAMERAS, Calibration, load_calibration
-from .errors import VineError
-from .raw import (ANNOTATIONS_DIR, CALIBRATION_FILE, PRUNING_CSV, SCANS_CSV, LB_KG, RawScan,
-                  discover)
-from .store import DatasetWriter, write_scan
+from vinedata import format as F
+from vinedata.release.annotations import ImageLabels, LabelMap, Problem, load_annotations, rasterize_image
+from vinedata.atomic import atomic_path, check_writable
+from vinedata.release.calibration import DEFAULT_PAIR_CAMERAS, Calibration, load_calibration
+from vinedata.errors import VineError
+from vinedata.release.raw import ANNOTATIONS_DIR, CALIBRATION_FILE, PRUNING_CSV, SCANS_CSV, LB_KG, RawScan, discover
+from vinedata.store import DatasetWriter, write_scan
 
 SOURCE = "vine-stereo-144"
 A_JOB_KEY = "convert_job_key"
@@ -409,7 +408,7 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
     writes are used when present (`annotations/`, `pruning.csv`, `scans.csv`,
     `calibration.yaml`). `on_scan` is called after each scan is staged.
     """
-    from .cli_util import progress as bar
+    from vinedata.progress import progress as bar
 
     raw = Path(raw)
     out = check_writable(out, overwrite)

@@ -32,12 +32,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import format as F
-from .annotations import (coco_document, colour_mask_bgr, colour_table_text,
-                          labelme_document)
-from .calibration import DEFAULT_PAIR_CAMERAS, Calibration, save_calibration
-from .errors import VineError
-from .labels import mask_to_polygons
+from vinedata import format as F
+from vinedata.release.annotations import coco_document, colour_mask_bgr, colour_table_text, labelme_document
+from vinedata.release.calibration import DEFAULT_PAIR_CAMERAS, Calibration, save_calibration
+from vinedata.errors import VineError
+from vinedata.labels import mask_to_polygons
 
 STAGE = "stage1_extraction"
 SEQUENCE = "000"
@@ -177,8 +176,8 @@ def export_raw(dataset: str | os.PathLike, outdir: str | os.PathLike, naming: st
 
     The tree is built in a temporary folder beside `outdir` and renamed into place.
     """
-    from .cli_util import progress as bar
-    from .store import VineFile
+    from vinedata.progress import progress as bar
+    from vinedata.store import VineFile
 
     if naming not in ("nested", "flat"):
         raise VineError(f"naming {naming!r}: expected nested or flat")

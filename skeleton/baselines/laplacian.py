@@ -28,7 +28,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 from scipy.spatial import cKDTree
 
-from .model import Skeleton
+from skeleton.model import Skeleton
 
 __all__ = ["LaplacianSkeletonizer", "subsample", "laplacian_and_areas", "contract",
            "merge_contracted", "two_nearest_links"]

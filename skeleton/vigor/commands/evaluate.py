@@ -34,9 +34,9 @@ def _row(name: str, s: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vinedata.cli_util import progress
+    from vinedata.progress import progress
 
-    from ..vigor import vigor_report
+    from skeleton.vigor.model import vigor_report
 
     if not 0 < args.test_size < 1:
         from vinedata.errors import VineError

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..cli_util import add_json, add_overwrite, print_json
+from vinedata.cli_util import add_json, add_overwrite, print_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -24,8 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..cli_util import progress
-    from ..pw_export import export_pruning_weight
+    from vinedata.progress import progress
+    from skeleton.vigor.export import export_pruning_weight
 
     s = export_pruning_weight(args.dataset, args.clouds, args.out, skeletons=args.skeletons,
                               n_points=args.points, seed=args.seed, method=args.method,

@@ -5,7 +5,7 @@ The steps, in the paper's order, each one function:
     camera_points      disparity (stored, or SGBM) -> camera-frame points per image, with
                        colour, class and provenance (pair, position, row, column)
     register_scan      initial poses refined by ICP, horizontally then vertically
-                       (`vinedata.registration`)
+                       (`vinedata.clouds.registration`)
     overlap_filter     where several cameras see a region, drop the points of cameras
                        significantly farther away than the nearest one
     voxel_downsample   one point per voxel and class
@@ -28,11 +28,11 @@ from typing import Sequence
 
 import numpy as np
 
-from . import format as F
-from .errors import FormatError, VineError
-from .parallel import map_jobs
-from .registration import ICPParams, register_scan
-from .stereo import SGBMParams, disparity_to_points, sgbm_disparity, transform
+from vinedata import format as F
+from vinedata.errors import FormatError, VineError
+from vinedata.parallel import map_jobs
+from vinedata.clouds.registration import ICPParams, register_scan
+from vinedata.clouds.stereo import SGBMParams, disparity_to_points, sgbm_disparity, transform
 
 KIND = "clouds"
 LABEL_SOURCES = ("labels", "truth")
@@ -191,7 +191,7 @@ class ClassSource:
 
     def _masks(self):
         if self._f is None:
-            from .masks import _open_masks
+            from vinedata.masks import _open_masks
 
             self._f = _open_masks(self.masks_path)
         return self._f
@@ -329,7 +329,7 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
     """The fused, labelled cloud of one scan as plain arrays, refined poses and a report."""
     import time
 
-    from .store import VineFile
+    from vinedata.store import VineFile
 
     t0 = time.perf_counter()
     vf = VineFile(dataset_path)
@@ -348,7 +348,7 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
                 d = image_disparity(scan, pair, pos, cam, p)
                 cls = source.image(scan, pair, pos)
                 if p.dilate_px is not None:
-                    from .masks import apply_dilation
+                    from vinedata.masks import apply_dilation
 
                     cls = apply_dilation(cls, p.dilate_px)
                 ip = camera_points(d, scan.image(pair, "left", pos), cls, cam,
@@ -445,9 +445,9 @@ def build_clouds(dataset_path: str | os.PathLike, out_path: str | os.PathLike,
 
     Scans are processed by a pool of `workers` processes; the main process alone writes.
     """
-    from .atomic import check_writable, sha256_file
-    from .cli_util import progress as bar
-    from .store import VineFile, atomic_h5, write_root_attrs
+    from vinedata.atomic import check_writable, sha256_file
+    from vinedata.progress import progress as bar
+    from vinedata.store import VineFile, atomic_h5, write_root_attrs
 
     p = params.pop("params", None) or CloudParams.from_kwargs(**params)
     dataset_path, out_path = Path(dataset_path), Path(out_path)
@@ -465,7 +465,7 @@ def build_clouds(dataset_path: str | os.PathLike, out_path: str | os.PathLike,
     digest = sha256_file(dataset_path)
     masks_info = {}
     if masks is not None:
-        from .masks import _open_masks
+        from vinedata.masks import _open_masks
 
         with _open_masks(masks) as mf:
             mdig = str(mf.attrs.get(F.A_DATASET_SHA256, ""))
@@ -489,7 +489,7 @@ def build_clouds(dataset_path: str | os.PathLike, out_path: str | os.PathLike,
 
 def write_scan_cloud(f, scan_id: str, res: dict) -> None:
     """One scan's cloud arrays and refined poses into an open clouds file."""
-    from .store import ensure_room
+    from vinedata.store import ensure_room
 
     n = len(res["points"])
     ensure_room(f, sum(np.asarray(res[k]).nbytes for k in ("points", "classes", "colors", "provenance")))
@@ -513,7 +513,7 @@ def open_clouds(path: str | os.PathLike):
 
     For callers that read many scans: one open, then `read_scan_cloud` per scan.
     """
-    from .store import open_derived
+    from vinedata.store import open_derived
 
     return open_derived(path, KIND, "expected output of 'vine data clouds'")
 
@@ -622,7 +622,7 @@ def export_ply(cloud: ScanCloud, out: str | os.PathLike, subset: str = "all",
     """Write one subset (all, cane, cordon, vine) of a scan's cloud as a PLY file, atomically."""
     import open3d as o3d
 
-    from .atomic import atomic_path
+    from vinedata.atomic import atomic_path
 
     if subset not in SUBSETS:
         raise VineError(f"unknown subset {subset!r}; choose from {sorted(SUBSETS)}")
@@ -650,7 +650,7 @@ def preview_png(cloud: ScanCloud, out: str | os.PathLike, max_points: int = 150_
     import matplotlib.pyplot as plt
     from matplotlib.patches import Patch
 
-    from .atomic import atomic_path
+    from vinedata.atomic import atomic_path
 
     rng = np.random.default_rng(0)
     idx = np.arange(len(cloud))
@@ -724,7 +724,7 @@ def check_clouds_of(clouds_path: str | os.PathLike, dataset_path: str | os.PathL
     The clouds file records its dataset's path and sha256; the file is hashed only when
     the recorded path is not the one given (the common case costs nothing).
     """
-    from .atomic import sha256_file
+    from vinedata.atomic import sha256_file
 
     f = open_clouds(clouds_path)
     try:

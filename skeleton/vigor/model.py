@@ -7,7 +7,7 @@ cane pixels (pixels segmented as cane over the scan's 14 images). Baselines of T
 each a linear fit on one feature with the same splits: cane pixel count (Millan 2019) and
 visible cane surface area from depth (Kicherer 2017).
 
-The measurements that need no skeletonizer live in `vinedata.pw_export`, so the training
+The measurements that need no skeletonizer live in `skeleton.vigor.export`, so the training
 data exported for learned predictors holds exactly the same numbers.
 """
 
@@ -29,7 +29,7 @@ from sklearn.preprocessing import StandardScaler
 
 from vinedata import format as F
 from vinedata.errors import VineError
-from vinedata.pw_export import (FEATURE_NAMES, VOXEL_M, cane_pixel_count, cane_surface_area_m2,
+from skeleton.vigor.export import (FEATURE_NAMES, VOXEL_M, cane_pixel_count, cane_surface_area_m2,
                                 scan_disparity, scan_masks, skeleton_length_m, voxel_count)
 
 FEATURES = FEATURE_NAMES
@@ -188,14 +188,14 @@ def skeleton_length_of(points: np.ndarray, scan_id: str, skeletons: str | os.Pat
                        method: str = "graph", params: dict | None = None) -> float:
     """Sum of segment lengths of the vine's skeleton: from a skeletons file, or computed."""
     if skeletons is not None:
-        from .io import load_batch_skeleton
+        from skeleton.io import load_batch_skeleton
 
         # the export's length function, so both hold the same number
         sk = load_batch_skeleton(skeletons, scan_id, method)
         return skeleton_length_m(sk.nodes, sk.edges)
     if len(points) == 0:
         return 0.0
-    from .graph import GraphSkeletonizer
+    from skeleton.graph import GraphSkeletonizer
 
     return GraphSkeletonizer(**(params or {})).run(points).length_m
 
@@ -217,7 +217,7 @@ def feature_table(dataset: str | os.PathLike, clouds: str | os.PathLike,
     `masks` None: cane pixels (and Kicherer's area) from the true masks; else from that
     predicted masks file. Cane and cordon voxels come from `clouds` as given.
     """
-    from vinedata.clouds import cloud_scan_ids, open_clouds, read_scan_cloud
+    from vinedata.clouds.fusion import cloud_scan_ids, open_clouds, read_scan_cloud
     from vinedata.store import VineFile
 
     ds = VineFile(dataset)
@@ -304,7 +304,7 @@ def _subset(t: FeatureTable, ids: Sequence[str]) -> FeatureTable:
 
 def _check_inputs(dataset, clouds, skeletons, masks, predicted_clouds) -> None:
     """Open every input and count the usable vines before minutes of feature work start."""
-    from vinedata.clouds import check_clouds_of, cloud_scan_ids
+    from vinedata.clouds.fusion import check_clouds_of, cloud_scan_ids
     from vinedata.skeleton_store import open_skeletons
     from vinedata.store import VineFile
 

@@ -2,7 +2,7 @@
 
 Also the per-vine measurements behind the paper's five vigor features that need no
 skeletonizer (voxel counts, cane pixels, visible cane area), so that both this export and
-`skeleton.vigor` compute them the same way (`vinedata` must not import `skeleton`).
+`skeleton.vigor.model` compute them the same way (`vinedata` must not import `skeleton`).
 
 Layout of an export file (HDF5; root attrs format="vinedata", version=1, kind="pruning-weight"):
 
@@ -28,10 +28,10 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from . import format as F
-from .atomic import sha256_file
-from .errors import VineError
-from .store import VineFile, atomic_h5, ensure_room
+from vinedata import format as F
+from vinedata.atomic import sha256_file
+from vinedata.errors import VineError
+from vinedata.store import VineFile, atomic_h5, ensure_room
 
 # ---- names of the export file (kept here: only this module writes or reads it) -----------
 KIND = "pruning-weight"
@@ -123,7 +123,7 @@ def scan_masks(scan, masks_path: str | os.PathLike | None = None) -> dict[str, n
     True masks are the synthetic truth classes where present, else the labels (real data:
     labelled images only; unlabelled pixels count as no cane).
     """
-    from .masks import read_masks
+    from vinedata.masks import read_masks
 
     out = {}
     for pair in scan.pairs:
@@ -146,7 +146,7 @@ def scan_disparity(scan, pair: str) -> np.ndarray:
     """(7, H, W) disparity of one pair: as stored, else matched from the images by SGBM."""
     if scan.has_disparity(pair):
         return scan.disparity(pair)
-    from .stereo import sgbm_disparity
+    from vinedata.clouds.stereo import sgbm_disparity
 
     cam = scan.camera(pair)
     return np.stack([sgbm_disparity(scan.image(pair, "left", i), scan.image(pair, "right", i),
@@ -162,8 +162,8 @@ def export_pruning_weight(dataset_path: str | os.PathLike, clouds_path: str | os
     """Write the export file; returns a summary (scans written, how many with a weight)."""
     if n_points < 1:
         raise VineError(f"--points must be at least 1 (got {n_points})")
-    from .clouds import cloud_scan_ids, open_clouds, read_scan_cloud
-    from .skeleton_store import open_skeletons, read_skeleton_arrays
+    from vinedata.clouds.fusion import cloud_scan_ids, open_clouds, read_scan_cloud
+    from vinedata.skeleton_store import open_skeletons, read_skeleton_arrays
 
     ds = VineFile(dataset_path, kind="dataset")
     clouds_path = Path(clouds_path)
@@ -183,7 +183,7 @@ def export_pruning_weight(dataset_path: str | os.PathLike, clouds_path: str | os
             skeletons = Path(skeletons)
             sf = open_skeletons(skeletons)
         if masks is not None:
-            from .masks import masks_scan_ids
+            from vinedata.masks import masks_scan_ids
 
             masks = Path(masks)
             masked = set(masks_scan_ids(masks))  # also checks that it is a masks file

@@ -29,8 +29,8 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
-from .atomic import sha256_file
-from .errors import VineError
+from vinedata.atomic import sha256_file
+from vinedata.errors import VineError
 
 LAB_PAGE = "https://labs.ri.cmu.edu/aiira/resources/"
 STATE_FILE = ".vine-download.json"
@@ -128,7 +128,7 @@ def fetch(url: str, part: Path, *, retries: int = 5, backoff_s: float = 1.0,
           timeout_s: float = 30.0, progress: bool = True, chunk: int = 1 << 16,
           desc: str = "") -> tuple[int, bool]:
     """Fetch `url` into `part`, resuming what is there; (bytes transferred, resumed?)."""
-    from .cli_util import progress as bar
+    from vinedata.progress import progress as bar
 
     moved, resumed = 0, False
     last: BaseException | None = None

@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .errors import VineError
+from vinedata.errors import VineError
 
 
 @dataclass(frozen=True)

@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import format as F
-from .atomic import atomic_path
-from .errors import VineError
+from vinedata import format as F
+from vinedata.atomic import atomic_path
+from vinedata.errors import VineError
 
 CALIBRATION_FORMAT = "vineskel-calibration"
 CALIBRATION_VERSION = 1
@@ -196,7 +196,7 @@ def rig_poses(pair: str, step_m: float, height_m: float, standoff_m: float,
     The side pair looks horizontally at the vine (+y); the down pair looks at it from the
     same height tilted down by `down_tilt_deg`. Seven positions `step_m` apart.
     """
-    from .testing import look_pose
+    from vinedata.testing import look_pose
 
     if pair == "side":
         forward = np.array([0.0, 1.0, 0.0])

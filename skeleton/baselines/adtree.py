@@ -20,8 +20,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
-from .laplacian import clean_points, subsample
-from .model import Skeleton
+from skeleton.baselines.laplacian import clean_points, subsample
+from skeleton.model import Skeleton
 
 __all__ = ["AdTreeSkeletonizer", "delaunay_graph", "shortest_path_tree", "subtree_lengths",
            "keep_main_skeleton", "merge_collapsed_edges", "centralize_points", "trunk_radius", "allometric_radii"]

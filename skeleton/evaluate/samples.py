@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .model import Skeleton
+from skeleton.model import Skeleton
 
 
 def sample_skeleton(sk: Skeleton, step_m: float = 0.002) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
