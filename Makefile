@@ -10,7 +10,7 @@ PYTEST_ARGS ?=
 export HF_HUB_OFFLINE := 1
 export MPLBACKEND := Agg
 
-.PHONY: test test-all demo venv sysdeps clean
+.PHONY: test test-all demo wheel venv sysdeps clean
 
 $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory sysdeps
@@ -38,5 +38,10 @@ test-all: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/vine demo $(DEMO_OUT) --overwrite
 
+# dist/vineskel-*.whl with the shipped checkpoint and configs inside (tests/test_wheel.py,
+# marked slow, installs one into a fresh venv and runs the demo from it)
+wheel: $(STAMP)
+	$(BIN)/python -m pip wheel -q --no-deps --no-build-isolation . -w dist
+
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache
+	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache build dist

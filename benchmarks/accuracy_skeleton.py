@@ -22,7 +22,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-VARIANTS = {"graph": {}, "graph-nocycles": {"close_cycles": False}, "line-fit": {"fit": "line"}}
+# registry names (`skeleton.methods`) and their parameters; line-fit is the paper's pure
+# point-to-line fit, an option of the graph method rather than a method of its own
+VARIANTS = {"graph": ("graph", {}), "graph-nocycles": ("graph-nocycles", {}),
+            "line-fit": ("graph", {"fit": "line"})}
 
 
 def clouds(n_vines: int, n_scans: int):
@@ -42,8 +45,8 @@ def clouds(n_vines: int, n_scans: int):
 
 
 def main(argv=None) -> int:
-    from skeleton.graph import GraphSkeletonizer
     from skeleton.evaluate.samples import compare, observed
+    from skeleton.methods import get_method
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vines", type=int, default=5)
@@ -54,9 +57,9 @@ def main(argv=None) -> int:
           f"{'r err mm':>8} {'clusters':>9} {'s':>6}")
     for name, truth, pts in clouds(args.vines, args.scans):
         obs = observed(truth, pts)
-        for v, kw in VARIANTS.items():
+        for v, (name, kw) in VARIANTS.items():
             t = time.perf_counter()
-            sk = GraphSkeletonizer(**kw).run(pts)
+            sk = get_method(name, **kw).run(pts)
             sec = time.perf_counter() - t
             m = compare(sk, obs)
             rows[v].append(m)

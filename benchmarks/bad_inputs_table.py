@@ -1,4 +1,4 @@
-"""Run every bad-input case of tests/test_cli_bad_inputs.py and print the Markdown table.
+"""Run every bad-input case of vine.testing (tests/test_cli_bad_inputs.py runs the same) and print the Markdown table.
 
     .venv/bin/python benchmarks/bad_inputs_table.py [--train] > /tmp/table.md
 
@@ -16,9 +16,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
-import test_cli_bad_inputs as T  # noqa: E402
+import vine.testing as T  # noqa: E402
 
 
 def main() -> int:
@@ -110,7 +109,7 @@ def interrupts(inputs: dict, tmp: Path) -> int:
         for sig in (signal.SIGINT, signal.SIGKILL):
             d = tmp / f"int-{name}-{sig.name}"
             d.mkdir()
-            rc, err = T._run_until_part([a.format(out=d / name, **inputs) for a in argv], d, sig)
+            rc, err = T.run_until_part([a.format(out=d / name, **inputs) for a in argv], d, sig)
             lines = [ln for ln in T.stderr_lines(err) if not T.is_progress_bar(ln)]
             left = sorted(os.listdir(d))
             if sig == signal.SIGKILL:  # the next write to that output removes the orphan

@@ -46,9 +46,9 @@ def main(argv=None) -> int:
 
     import numpy as np
 
-    from skeleton.evaluate.runner import make_method
+    from skeleton.methods import get_method
     from vinedata import format as F
-    from vinedata.clouds.fusion import cloud_scan_ids, load_scan_cloud
+    from vinedata.clouds.file import cloud_scan_ids, load_scan_cloud
 
     tmp = None
     clouds = args.clouds
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
         ds = synthesize(Path(tmp.name) / "s.h5", n_scans=args.scans, seed=11, preset=args.preset)
         clouds = Path(tmp.name) / "c.h5"
         build_clouds(ds, clouds)
-    methods = {m: make_method(m) for m in ("graph", "laplacian", "adtree")}
+    methods = {m: get_method(m) for m in ("graph", "laplacian", "adtree")}
     ids = cloud_scan_ids(clouds)[: args.scans]
     print("wall / CPU seconds per method; ratios of CPU seconds to graph-and-refine")
     print(f"{'scan':10s} {'points':>8s} " + " ".join(f"{m + ' s':>14s}" for m in methods)

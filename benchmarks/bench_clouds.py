@@ -21,7 +21,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from vinedata.clouds.fusion import CloudParams, scan_cloud  # noqa: E402
+from vinedata.clouds.fusion import scan_cloud  # noqa: E402
+from vinedata.clouds.params import CloudParams  # noqa: E402
 from vinedata.store import VineFile  # noqa: E402
 
 

@@ -82,7 +82,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from vinedata.release.convert import convert
-    from vinedata.release.raw import export_raw
+    from vinedata.release.export import export_raw
     from vinedata.synth import synthesize
 
     work = Path(tempfile.mkdtemp(prefix="bench_convert.", dir=args.tmp))

@@ -39,7 +39,9 @@ POINTS_PER_VINE = 60_000
 CHILD = r"""
 import json, sys, time
 import numpy as np
-from skeleton.graph import GraphSkeletonizer, clean_points, voxel_downsample, radius_graph, spanning_forest
+from vinedata.geometry import clean_points
+from skeleton.graph import GraphSkeletonizer
+from skeleton.graph.paper import voxel_downsample, radius_graph, spanning_forest
 path, repeats = sys.argv[1], int(sys.argv[2])
 pts = np.load(path)
 # VmHWM (this process's peak RSS), not ru_maxrss, which Linux carries over exec

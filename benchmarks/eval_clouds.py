@@ -29,8 +29,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from vinedata import format as F  # noqa: E402
-from vinedata.clouds.fusion import CloudParams, scan_cloud, surface_distance  # noqa: E402
-from vinedata.masks import degrade_edges, dilation_precision_curve, read_masks  # noqa: E402
+from vinedata.clouds.accuracy import surface_distance  # noqa: E402
+from vinedata.clouds.dilation import degrade_edges, dilation_precision_curve  # noqa: E402
+from vinedata.clouds.fusion import scan_cloud  # noqa: E402
+from vinedata.clouds.params import CloudParams  # noqa: E402
+from vinedata.masks import read_masks  # noqa: E402
 from vinedata.clouds.registration import common_motion, registration_errors  # noqa: E402
 from vinedata.store import VineFile  # noqa: E402
 

@@ -1,7 +1,7 @@
 """Simulated predicted masks for the vigor study (docs/vigor.md): truth with cane errors.
 
 Per image: each cane instance is missed with probability 0.2 (thin canes a network
-loses) and cane edges wobble (vinedata.masks.degrade_edges, 1 px outward, 1.5 px
+loses) and cane edges wobble (vinedata.clouds.dilation.degrade_edges, 1 px outward, 1.5 px
 amplitude); missed or shrunk cane pixels become background.
 
 Usage: python benchmarks/vigor_simulated_masks.py DATASET.h5 OUT_MASKS.h5 SEED
@@ -9,7 +9,8 @@ Usage: python benchmarks/vigor_simulated_masks.py DATASET.h5 OUT_MASKS.h5 SEED
 import sys
 import numpy as np
 from vinedata import format as F
-from vinedata.masks import degrade_edges, write_masks_file
+from vinedata.clouds.dilation import degrade_edges
+from vinedata.masks import write_masks_file
 from vinedata.store import VineFile
 
 src, out, seed = sys.argv[1], sys.argv[2], int(sys.argv[3])

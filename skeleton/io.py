@@ -3,13 +3,15 @@
 A skeletons file (HDF5, root attr kind="skeletons") holds per scan and method the
 arrays of the skeleton file: `/scans/<id>/<method>/{nodes,edges,radius,cluster}` (paths
 from `vinedata.format.skeleton_path`), with the method's parameters as JSON in the
-method group's `params` attribute. Its reader is `vinedata.skeleton_store` (shared with the
-pruning-weight export); `load_batch_skeleton` wraps what it reads in a `Skeleton`.
+method group's `params` attribute. `read_skeleton_arrays` is its one reader (the
+pruning-weight export reads arrays through it); `load_batch_skeleton` wraps what it reads
+in a `Skeleton`.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import sys
 from pathlib import Path
@@ -17,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from vinedata import format as F
-from vinedata.errors import VineError
-# one reader of skeletons files, shared with vinedata's pruning-weight export
-from vinedata.skeleton_store import (A_METHOD_PARAMS, KIND, open_skeletons,  # noqa: F401
-                                     read_skeleton_arrays)
+from vinedata.errors import FormatError, VineError
 
 from skeleton.model import Skeleton
+
+KIND = F.KIND_SKELETONS
+A_METHOD_PARAMS = F.A_PARAMS
 
 
 def read_cloud(path: str | os.PathLike) -> np.ndarray:
@@ -86,7 +88,7 @@ def _empty_ply(path: Path) -> bool:
 
 def scan_input(clouds_path: str | os.PathLike, scan_id: str) -> np.ndarray:
     """The skeleton input of a scan: its cane and cordon points from a clouds file."""
-    from vinedata.clouds.fusion import load_scan_cloud
+    from vinedata.clouds.file import load_scan_cloud
 
     return load_scan_cloud(clouds_path, scan_id).select(F.CANE, F.CORDON)
 
@@ -100,6 +102,45 @@ def write_skeleton_group(f, scan_id: str, method: str, sk: Skeleton) -> None:
     for name, arr in sk.arrays().items():
         g.create_dataset(name, data=np.ascontiguousarray(arr))
     g.attrs[A_METHOD_PARAMS] = F.encode_json(sk.params)
+
+
+# ---- skeletons files ------------------------------------------------------------------------
+def open_skeletons(path: str | os.PathLike):
+    """Open a skeletons file for reading (an h5py.File), checking its format and kind."""
+    from vinedata.store import open_derived
+
+    return open_derived(path, KIND, "expected output of 'vine skeleton batch'")
+
+
+def read_skeleton_arrays(f, scan_id: str, method: str,
+                         path: str | os.PathLike | None = None) -> dict:
+    """One scan's skeleton of one method from a file opened by `open_skeletons`.
+
+    Returns nodes (N,3) float64, edges (M,2) int64, radius (M,) float64, cluster (M,)
+    int64 and params (dict), checked for consistency.
+    """
+    path = path if path is not None else f.filename
+    gp = F.skeleton_path(scan_id, method)
+    if F.scan_path(scan_id) not in f:
+        raise VineError(f"{path}: no scan {scan_id!r}")
+    if gp not in f:
+        have = ", ".join(sorted(f[F.scan_path(scan_id)].keys())) or "none"
+        raise VineError(f"{path}: scan {scan_id}: no skeleton of method {method!r} (has {have})")
+    g = f[gp]
+    try:
+        arrs = {k: g[k][()] for k in F.SKELETON_ARRAYS}
+    except KeyError as e:
+        raise FormatError(f"{path}: scan {scan_id} method {method}: missing {e}") from None
+    params = json.loads(g.attrs.get(A_METHOD_PARAMS, "{}") or "{}")
+    nodes = np.asarray(arrs["nodes"], np.float64).reshape(-1, 3)
+    edges = np.asarray(arrs["edges"], np.int64).reshape(-1, 2)
+    radius = np.asarray(arrs["radius"], np.float64).reshape(-1)
+    cluster = np.asarray(arrs["cluster"], np.int64).reshape(-1)
+    if len(radius) != len(edges) or len(cluster) != len(edges) or \
+            (edges.size and (edges.min() < 0 or edges.max() >= len(nodes))):
+        raise FormatError(f"{path}: scan {scan_id} method {method}: inconsistent skeleton arrays")
+    return {"nodes": nodes, "edges": edges, "radius": radius, "cluster": cluster,
+            "params": params}
 
 
 def skeleton_methods(path: str | os.PathLike) -> dict[str, list[str]]:

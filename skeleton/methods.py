@@ -1,22 +1,46 @@
-"""Skeletonization methods by name: each is a class with `run(points) -> Skeleton`."""
+"""Skeletonization methods by name: each a `skeleton.skeletonizer.Skeletonizer` with `run(points)`.
+
+A name is a class and the parameters it fixes: `graph-nocycles`, the ablation without MST
+cycle closure, is the graph method with `close_cycles=False`, here and nowhere else.
+"""
 
 from __future__ import annotations
 
 import importlib
 from typing import Any
 
-METHODS = {
-    "graph": "skeleton.graph:GraphSkeletonizer",  # the paper's graph-and-refine (§IV-C)
-    "laplacian": "skeleton.baselines.laplacian:LaplacianSkeletonizer",  # Cao et al. 2010 baseline
-    "adtree": "skeleton.baselines.adtree:AdTreeSkeletonizer",  # Du et al. 2019, re-implemented
+# name -> ("module:class", parameters the name fixes)
+METHODS: dict[str, tuple[str, dict[str, Any]]] = {
+    "graph": ("skeleton.graph:GraphSkeletonizer", {}),  # the paper's graph-and-refine (§IV-C)
+    "graph-nocycles": ("skeleton.graph:GraphSkeletonizer", {"close_cycles": False}),
+    "laplacian": ("skeleton.baselines.laplacian:LaplacianSkeletonizer", {}),  # Cao et al. 2010
+    "adtree": ("skeleton.baselines.adtree:AdTreeSkeletonizer", {}),  # Du et al. 2019, re-implemented
 }
 
 
 def get_method(name: str, **params: Any):
-    """Instantiate the skeletonizer called `name` with keyword parameters."""
+    """The skeletonizer called `name`, with its fixed parameters and then `params`, checked."""
     from vinedata.errors import VineError
 
     if name not in METHODS:
         raise VineError(f"unknown skeleton method {name!r}; choose from {', '.join(METHODS)}")
-    module, cls = METHODS[name].split(":")
-    return getattr(importlib.import_module(module), cls)(**params)
+    path, fixed = METHODS[name]
+    module, cls = path.split(":")
+    method = getattr(importlib.import_module(module), cls)(**fixed)
+    unknown = sorted(set(params) - set(method.get_params()))
+    if unknown:
+        raise VineError(f"method {name}: unknown parameter {unknown[0]!r}; parameters are: "
+                        f"{', '.join(method.get_params())}")
+    method.set_params(**params)
+    method.check_params()
+    return method
+
+
+def method_name(name: str, params: dict[str, Any]) -> str:
+    """The registry name for method `name` run with `params`: the variant whose fixed
+    parameters they set (graph with close_cycles=False is graph-nocycles), else `name`."""
+    path = METHODS[name][0]
+    for other, (other_path, fixed) in METHODS.items():
+        if other_path == path and fixed and all(params.get(k) == v for k, v in fixed.items()):
+            return other
+    return name

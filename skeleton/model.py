@@ -13,6 +13,7 @@ from scipy.sparse.csgraph import connected_components
 
 from vinedata.atomic import atomic_path
 from vinedata.errors import VineError
+from vinedata.geometry import polyline_length
 
 
 def edge_clusters(n_nodes: int, edges: np.ndarray) -> np.ndarray:
@@ -65,7 +66,8 @@ class Skeleton:
 
     @property
     def length_m(self) -> float:
-        return float(self.segment_lengths().sum())
+        """Sum of segment lengths: paper §IV-D's "skeleton length" feature."""
+        return polyline_length(self.nodes, self.edges)
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {"nodes": self.nodes, "edges": self.edges, "radius": self.radius,
@@ -121,39 +123,41 @@ class Skeleton:
         return cls(nodes, edges, radius, cluster, params)
 
 
+# The PLY layout of DESIGN.md: `vertex` (x, y, z) and `edge` (vertex1, vertex2, radius), plus
+# the edge's cluster; binary little-endian, as written since the first release.
+_VERTEX = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+_EDGE = [("vertex1", "<i4"), ("vertex2", "<i4"), ("radius", "<f8"), ("cluster", "<i4")]
+
+
 def _write_ply(path: Path, sk: Skeleton) -> None:
-    with open(path, "wb") as f:
-        header = ("ply\nformat binary_little_endian 1.0\n"
-                  f"element vertex {len(sk.nodes)}\nproperty double x\nproperty double y\n"
-                  "property double z\n"
-                  f"element edge {len(sk.edges)}\nproperty int vertex1\nproperty int vertex2\n"
-                  "property double radius\nproperty int cluster\nend_header\n")
-        f.write(header.encode("ascii"))
-        f.write(np.ascontiguousarray(sk.nodes, "<f8").tobytes())
-        rec = np.zeros(len(sk.edges), dtype=[("v1", "<i4"), ("v2", "<i4"), ("r", "<f8"), ("c", "<i4")])
-        if len(sk.edges):
-            rec["v1"], rec["v2"] = sk.edges[:, 0], sk.edges[:, 1]
-            rec["r"], rec["c"] = sk.radius, sk.cluster
-        f.write(rec.tobytes())
+    from plyfile import PlyData, PlyElement
+
+    vertex = np.zeros(len(sk.nodes), _VERTEX)
+    for j, (name, _) in enumerate(_VERTEX):
+        vertex[name] = sk.nodes[:, j]
+    edge = np.zeros(len(sk.edges), _EDGE)
+    if len(sk.edges):
+        edge["vertex1"], edge["vertex2"] = sk.edges[:, 0], sk.edges[:, 1]
+        edge["radius"], edge["cluster"] = sk.radius, sk.cluster
+    PlyData([PlyElement.describe(vertex, "vertex"), PlyElement.describe(edge, "edge")],
+            text=False, byte_order="<").write(str(path))
 
 
 def _read_ply(path: Path) -> dict[str, np.ndarray]:
-    data = path.read_bytes()
-    end = data.find(b"end_header\n")
-    if not data.startswith(b"ply\n") or end < 0:
-        raise ValueError("not a PLY file")
-    header = data[:end].decode("ascii").splitlines()
-    if "format binary_little_endian 1.0" not in header:
-        raise ValueError("only the binary little-endian skeleton PLY written by vine is read")
-    counts = {}
-    for line in header:
-        if line.startswith("element "):
-            _, name, n = line.split()
-            counts[name] = int(n)
-    body = data[end + len(b"end_header\n"):]
-    nv, ne = counts.get("vertex", 0), counts.get("edge", 0)
-    nodes = np.frombuffer(body[: nv * 24], "<f8").reshape(nv, 3)
-    rec = np.frombuffer(body[nv * 24: nv * 24 + ne * 20],
-                        dtype=[("v1", "<i4"), ("v2", "<i4"), ("r", "<f8"), ("c", "<i4")])
-    return {"nodes": nodes, "edges": np.stack([rec["v1"], rec["v2"]], 1) if ne else np.zeros((0, 2)),
-            "radius": rec["r"].astype(np.float64), "cluster": rec["c"].astype(np.int64)}
+    """The graph of a skeleton PLY (binary or ASCII); `cluster` absent when the file has none."""
+    from plyfile import PlyData, PlyParseError
+
+    try:
+        ply = PlyData.read(str(path))
+    except PlyParseError as e:
+        raise ValueError(f"not a PLY file ({e})") from None
+    names = [el.name for el in ply.elements]
+    if "vertex" not in names or "edge" not in names:
+        raise ValueError(f"a skeleton PLY needs vertex and edge elements (has {', '.join(names)})")
+    v, e = ply["vertex"].data, ply["edge"].data
+    out = {"nodes": np.stack([np.asarray(v[k], np.float64) for k in ("x", "y", "z")], axis=1),
+           "edges": np.stack([np.asarray(e[k], np.int64) for k in ("vertex1", "vertex2")], axis=1),
+           "radius": np.asarray(e["radius"], np.float64)}
+    if "cluster" in e.dtype.names:
+        out["cluster"] = np.asarray(e["cluster"], np.int64)
+    return out

@@ -29,7 +29,8 @@ def synth_h5(tmp_path_factory):
 
 @pytest.fixture
 def small_fs(tmp_path):
-    """A 1 MiB tmpfs (needs root, as on CI); skipped where mounting is not allowed."""
+    """A 1 MiB tmpfs for full-disk tests. Mounting needs root: CI and `make test` run as root,
+    so these tests run there; elsewhere the skip reason says what the mount answered."""
     import subprocess
     import uuid
 
@@ -38,6 +39,7 @@ def small_fs(tmp_path):
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)],
                        capture_output=True)
     if r.returncode != 0:
-        pytest.skip("cannot mount a small tmpfs here")
+        why = r.stderr.decode(errors="replace").strip() or f"exit {r.returncode}"
+        pytest.skip(f"full-disk test needs a 1 MiB tmpfs, and mount (needs root) said: {why}")
     yield mnt
     subprocess.run(["umount", str(mnt)], check=False)

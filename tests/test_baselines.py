@@ -7,7 +7,9 @@ import pytest
 
 from skeleton.baselines.adtree import AdTreeSkeletonizer, delaunay_graph, keep_main_skeleton, shortest_path_tree
 from skeleton.baselines.laplacian import LaplacianSkeletonizer, two_nearest_links
-from skeleton.methods import get_method
+from skeleton.baselines import subsample
+from skeleton.graph import GraphSkeletonizer
+from skeleton.methods import METHODS, get_method, method_name
 from vinedata.errors import VineError
 
 
@@ -123,9 +125,57 @@ def test_baselines_via_registry_and_bad_input():
         assert m.run(np.zeros((0, 3))).n_clusters == 0
         with pytest.raises(VineError):
             m.run(np.zeros((10, 2)))
-        with pytest.warns(UserWarning, match="NaN"):
+        with pytest.warns(RuntimeWarning, match="NaN"):
             rng = np.random.default_rng(3)
             pts = tube(rng, [0, 0, 0], [0.3, 0, 0], 0.005, 3000)
             pts[:5] = np.nan
             sk = m.run(pts)
         assert len(sk.edges) > 0 and np.isfinite(sk.nodes).all()
+
+
+def test_subsample_is_voxel_centroids_then_a_random_cap():
+    pts = np.array([[0.001, 0.001, 0.001], [0.003, 0.003, 0.003], [0.05, 0, 0], [0.05, 0.05, 0]])
+    out = subsample(pts, 0.01, 10)
+    assert len(out) == 3 and np.allclose(out[0], [0.002, 0.002, 0.002])
+    capped = subsample(pts, 0.0, 2, seed=1)
+    assert len(capped) == 2 and all(any(np.array_equal(c, p) for p in pts) for c in capped)
+
+
+# ---- one convention for every method ----------------------------------------------------------
+@pytest.mark.parametrize("name", sorted(METHODS))
+def test_every_method_is_a_scikit_learn_estimator(name):
+    from sklearn.base import clone
+
+    m = get_method(name)
+    params = m.get_params()
+    twin = clone(m)
+    assert type(twin) is type(m) and twin is not m and twin.get_params() == params
+    key = next(k for k in params if k.endswith("_m"))
+    assert m.set_params(**{key: 0.02}).get_params()[key] == 0.02
+    assert type(m)(**params).get_params() == params
+    # what the skeleton records: the method's name, then every parameter in __init__ order
+    rec = m.recorded_params()
+    assert rec["method"] == ("graph" if name.startswith("graph") else name)
+    assert {k: v for k, v in rec.items() if k != "method"} == m.get_params()
+
+
+def test_registry_names_fix_their_parameters_in_one_place():
+    assert get_method("graph").close_cycles is True
+    assert get_method("graph-nocycles").close_cycles is False
+    assert isinstance(get_method("graph-nocycles"), GraphSkeletonizer)
+    assert get_method("graph-nocycles", voxel_m=0.01).voxel_m == 0.01
+    assert method_name("graph", {"close_cycles": False}) == "graph-nocycles"
+    assert method_name("graph", {"voxel_m": 0.01}) == "graph"
+    assert method_name("graph-nocycles", {}) == "graph-nocycles"
+    assert method_name("adtree", {"close_cycles": False}) == "adtree"
+
+
+def test_registry_rejects_unknown_names_and_bad_values_before_any_work():
+    with pytest.raises(VineError, match="unknown skeleton method 'cubic'"):
+        get_method("cubic")
+    with pytest.raises(VineError, match="no_such.*parameters are: .*voxel_m"):
+        get_method("adtree", no_such=1)
+    with pytest.raises(VineError, match="fit must be"):
+        get_method("graph", fit="cubic")
+    with pytest.raises(VineError, match="max_points must be a positive number, got 0"):
+        get_method("laplacian", max_points=0)

@@ -9,13 +9,15 @@ import numpy as np
 import pytest
 
 from vinedata import format as F
-from vinedata.clouds.fusion import (CloudParams, ScanCloud, build_clouds, cloud_scan_ids, export_ply,
-                             load_scan_cloud, overlap_filter, preview_png, scan_cloud,
-                             validate_clouds,
-                             select_scans, surface_distance, voxel_downsample)
+from vinedata.clouds.accuracy import surface_distance
+from vinedata.clouds.export import export_ply, preview_png
+from vinedata.clouds.file import ScanCloud, cloud_scan_ids, load_scan_cloud
+from vinedata.clouds.fusion import build_clouds, overlap_filter, scan_cloud, voxel_downsample
+from vinedata.clouds.params import CloudParams
+from vinedata.clouds.registration import ICPParams, common_motion, pose_errors, register_scan
 from vinedata.errors import VineError
 from vinedata.masks import write_masks_file
-from vinedata.clouds.registration import ICPParams, common_motion, pose_errors, register_scan
+from vinedata.validate import validate
 from vinedata.store import DatasetWriter
 from vinedata.testing import tiny_scan
 
@@ -164,38 +166,13 @@ def test_build_clouds_file_and_reader(tiny_h5, tmp_path):
         assert f.attrs[F.A_KIND] == "clouds" and len(f.attrs[F.A_DATASET_SHA256]) == 64
         params = json.loads(f.attrs[F.A_PARAMS])
         assert params["voxel_m"] == 0.01 and params["class_source"] == "truth"
-    assert validate_clouds(out) == []
+    assert validate(out, F.KIND_CLOUDS) == []
     with pytest.raises(VineError, match="exists"):
         build_clouds(tiny_h5, out, progress=False)
     with pytest.raises(VineError, match="not a clouds file"):
         load_scan_cloud(tiny_h5, "scan000")
     with pytest.raises(VineError, match="no scan 'nope'"):
         load_scan_cloud(out, "nope")
-
-
-def test_validate_clouds_finds_damage(tiny_h5, tmp_path):
-    import shutil
-
-    out = build_clouds(tiny_h5, tmp_path / "c.h5", progress=False, voxel_m=0.01, register=False)
-    bad = tmp_path / "bad.h5"
-    shutil.copy(out, bad)
-    with h5py.File(bad, "a") as f:
-        del f[F.cloud_path("scan000", F.COLORS)]
-        f.create_dataset(F.cloud_path("scan000", F.COLORS), data=np.zeros((3, 3), np.uint8))
-        del f[F.cloud_pose_path("scan001", "side")]
-        f.create_dataset(F.cloud_pose_path("scan001", "side"), data=np.zeros((6, 4, 4)))
-    problems = validate_clouds(bad)
-    assert any("scan scan000: cloud arrays differ in length" in p for p in problems)
-    assert any("scan scan001: poses/side has shape (6, 4, 4)" in p for p in problems)
-    assert "not a clouds file" in validate_clouds(tiny_h5)[0]
-
-
-def test_select_scans():
-    ids = ["a", "b", "c", "d"]
-    assert select_scans(ids, "1:3") == ["b", "c"] and select_scans(ids, ":1") == ["a"]
-    assert select_scans(ids, "d,a") == ["d", "a"] and select_scans(ids, None) == ids
-    with pytest.raises(VineError, match="no scan"):
-        select_scans(ids, "x")
 
 
 def test_masks_file_as_class_source_with_dilation(tiny_h5, tmp_path):
@@ -259,6 +236,11 @@ def test_ply_and_preview(tiny_h5, tmp_path):
     pc = o3d.io.read_point_cloud(str(ply))
     assert len(pc.points) == int((c.classes == F.CANE).sum())
     assert np.allclose(np.asarray(pc.points), c.select(F.CANE), atol=1e-6)
+    # class colours are the project's one palette (as in every figure)
+    from vinedata.palette import class_colours
+
+    pc = o3d.io.read_point_cloud(str(export_ply(c, tmp_path / "cls.ply", color_by="class")))
+    assert np.allclose(np.asarray(pc.colors) * 255, class_colours(c.classes), atol=0.5)
     png = preview_png(c, tmp_path / "p.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(VineError, match="unknown subset"):

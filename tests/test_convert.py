@@ -9,7 +9,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -17,15 +16,16 @@ import pytest
 from scipy import ndimage
 
 from vinedata import format as F
-from vinedata.release.annotations import (ImageLabels, LabelMap, _rle_string_counts, decode_rle,
-                                  encode_rle, fill_nonzero, rasterize_image)
 from vinedata.atomic import sha256_file
-from vinedata.release.calibration import (calibration_from_options, load_calibration,
-                                  save_calibration)
-from vinedata.release.convert import convert, staging_dir
 from vinedata.errors import VineError
 from vinedata.labels import rasterize_polygons
-from vinedata.release.raw import discover, export_raw, parse_image_name
+from vinedata.release.annotations import ImageLabels, LabelMap, rasterize_image
+from vinedata.release.calibration import (calibration_from_options, load_calibration,
+                                          save_calibration)
+from vinedata.release.convert import convert, staging_dir
+from vinedata.release.export import export_raw
+from vinedata.release.raw import discover, parse_image_name
+from vinedata.release.rle import decode_rle, encode_rle
 from vinedata.store import VineFile
 from vinedata.validate import validate
 
@@ -283,16 +283,16 @@ def test_label_names_map_flexibly():
         LabelMap({"x": "grape"})
 
 
-def test_self_intersecting_polygons_are_filled_whole():
+def test_self_intersecting_polygons_are_filled_whole_and_kept_as_drawn():
     # a pentagram drawn as one outline: even-odd fill would leave its centre empty
     a = np.deg2rad(90 + 144 * np.arange(5))
     star = np.stack([50 + 40 * np.cos(a), 50 - 40 * np.sin(a)], 1)
     ann = ImageLabels(source="star.json",
                       polygons=[{"label": "leaf", "points": star.tolist(), "holes": []}])
     mask, cleaned, problems = rasterize_image(ann, (100, 100))
-    assert problems == [] and mask[50, 50] == F.LEAF
-    even_odd = rasterize_polygons(ann.polygons, (100, 100))
-    assert even_odd[50, 50] == F.BACKGROUND and mask[20, 50] == F.LEAF
+    assert problems == [] and mask[50, 50] == F.LEAF and mask[20, 50] == F.LEAF
+    # the stored polygon is the annotator's, and draws the same mask again
+    assert cleaned == ann.polygons
     assert np.array_equal(rasterize_polygons(cleaned, (100, 100)), mask)
     # a bow-tie: both lobes, nothing beyond them
     bow = ImageLabels(source="bow", polygons=[{"label": "cane", "points":
@@ -300,9 +300,6 @@ def test_self_intersecting_polygons_are_filled_whole():
     m, _, _ = rasterize_image(bow, (30, 30))
     assert m[10, 3] == F.CANE and m[10, 17] == F.CANE and m[3, 10] == F.BACKGROUND
     assert m[25, 25] == F.BACKGROUND
-    # winding fill of a plain square is the square's pixel centres
-    sq = fill_nonzero(np.array([[2, 2], [6, 2], [6, 6], [2, 6]], float), (10, 10))
-    assert sq.sum() == 16 and sq[2:6, 2:6].all()
 
 
 def test_overlap_priority_and_clipping():
@@ -320,29 +317,30 @@ def test_overlap_priority_and_clipping():
     assert (m == F.BACKGROUND).all() and "outside the 10x10 image" in str(problems[0])
 
 
-def test_coco_rle_round_trip_and_compressed_strings():
+# A 3x4 mask by hand; COCO runs go down the columns, background first:
+#   . X . .      column-major: . . . | X X . | . . . | . . X
+#   . X . .      runs: 3 background, 2 object, 6 background, 1 object
+#   . . . X      compressed (pycocotools): each run a 6-bit character + 48, here "326O"
+#                ('O' = 79 = 48 + 31: 31 is run 4 less run 2, i.e. 1 - 2 = -1, in 5 bits)
+RLE_MASK = np.array([[0, 1, 0, 0], [0, 1, 0, 0], [0, 0, 0, 1]], bool)
+RLE_COUNTS = [3, 2, 6, 1]
+RLE_STRING = "326O"
+
+
+def test_coco_rle_known_answers():
+    assert np.array_equal(decode_rle({"size": [3, 4], "counts": RLE_COUNTS}), RLE_MASK)
+    assert np.array_equal(decode_rle({"size": [3, 4], "counts": RLE_STRING}), RLE_MASK)
+    assert encode_rle(RLE_MASK) == {"size": [3, 4], "counts": RLE_STRING}
+    # a mask starting with the object: a first run of 0 background pixels
+    assert np.array_equal(decode_rle({"size": [2, 2], "counts": [0, 1, 3]}),
+                          [[True, False], [False, False]])
     rng = np.random.default_rng(0)
     mask = ndimage.binary_opening(rng.random((23, 17)) > 0.4)
     assert np.array_equal(decode_rle(encode_rle(mask)), mask)
-
-    def to_string(counts):  # pycocotools' rleToString, written from its C source
-        out = []
-        for i, x in enumerate(counts):
-            if i > 2:
-                x -= counts[i - 2]
-            more = True
-            while more:
-                c = x & 0x1F
-                x >>= 5
-                more = (x != -1) if (c & 0x10) else (x != 0)
-                if more:
-                    c |= 0x20
-                out.append(chr(c + 48))
-        return "".join(out)
-    counts = encode_rle(mask)["counts"]
-    assert _rle_string_counts(to_string(counts)) == counts
-    rle = {"size": list(mask.shape), "counts": to_string(counts)}
-    assert np.array_equal(decode_rle(rle), mask)
+    # runs that do not cover the mask exactly are refused, not read as garbage
+    for counts in ([3, 2, 6], [3, 2, 60, 1], [-1, 13]):
+        with pytest.raises(ValueError):
+            decode_rle({"size": [3, 4], "counts": counts})
 
 
 def test_colour_masks_report_unknown_colours(tmp_path):

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from skeleton.evaluate.runner import evaluate, format_table, parse_methods, parse_scan_range, write_outputs
+from skeleton.evaluate.runner import evaluate, format_table, parse_methods, write_outputs
 from skeleton.evaluate.truth import ground_truth_metrics, junction_recall, radius_relative_curve, truth_to_skeleton
 from skeleton.model import Skeleton
 from skeleton.evaluate.reproject import reprojection_iou, scan_views
@@ -103,14 +103,8 @@ def test_parsers():
     assert parse_methods("graph, adtree,graph") == ["graph", "adtree"]
     with pytest.raises(VineError):
         parse_methods("")
-    ids = ["a", "b", "c", "d"]
-    assert parse_scan_range("1:3", ids) == ["b", "c"]
-    assert parse_scan_range(":2", ids) == ["a", "b"]
-    assert parse_scan_range("d,a", ids) == ["d", "a"]
-    with pytest.raises(VineError):
-        parse_scan_range("x:y", ids)
-    with pytest.raises(VineError):
-        parse_scan_range("e", ids)
+    with pytest.raises(VineError, match="unknown method"):
+        parse_methods("graph,nope")
 
 
 def test_gt_metrics_known_answers():

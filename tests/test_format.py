@@ -84,3 +84,195 @@ def test_truncated_and_foreign_files(tmp_path, tiny_h5):
         VineFile(other)
     with pytest.raises(VineError, match="no such file"):
         VineFile(tmp_path / "missing.h5")
+
+
+# ---- one validator per file kind ---------------------------------------------------------
+
+def _root(f, kind, **extra):
+    from vinedata.store import write_root_attrs
+
+    write_root_attrs(f, source="synthetic", params={}, created_by="test",
+                     extra={F.A_KIND: kind, F.A_DATASET: "d.h5", F.A_DATASET_SHA256: "0" * 64,
+                            **extra})
+
+
+def _skeleton_arrays(g):
+    g.create_dataset("nodes", data=np.array([[0, 0, 0], [0, 0, 0.1], [0.1, 0, 0.1]], np.float64))
+    g.create_dataset("edges", data=np.array([[0, 1], [1, 2]], np.int64))
+    g.create_dataset("radius", data=np.array([0.01, 0.005], np.float64))
+    g.create_dataset("cluster", data=np.zeros(2, np.int64))
+
+
+@pytest.fixture(scope="module")
+def kinds(tiny_h5, tmp_path_factory):
+    """A valid file of every kind: path by kind."""
+    from vinedata.clouds.fusion import build_clouds
+    from vinedata.masks import write_masks_file
+
+    root = tmp_path_factory.mktemp("kinds")
+    vf = VineFile(tiny_h5)
+    masks = {sid: {p: vf.scan(sid).truth_classes(p) for p in F.PAIRS} for sid in vf.scan_ids}
+    probs = {"scan000": {"side": np.full((7, 6, 32, 40), 1 / 6, np.float32)}}
+    out = {F.KIND_DATASET: tiny_h5,
+           F.KIND_MASKS: write_masks_file(root / "masks.h5", tiny_h5, masks, {},
+                                          probabilities=probs),
+           F.KIND_CLOUDS: build_clouds(tiny_h5, root / "clouds.h5", progress=False,
+                                       labels="truth", voxel_m=0.01, register=False)}
+    with h5py.File(root / "skeletons.h5", "w") as f:
+        _root(f, F.KIND_SKELETONS)
+        for sid in ("scan000", "scan001"):
+            _skeleton_arrays(f.create_group(F.skeleton_path(sid, "graph")))
+            f[F.skeleton_path(sid, "graph")].attrs[F.A_PARAMS] = "{}"
+    out[F.KIND_SKELETONS] = root / "skeletons.h5"
+    with h5py.File(root / "pw.h5", "w") as f:
+        _root(f, F.KIND_PRUNING_WEIGHT, **{F.A_CLOUDS: "c.h5", F.A_SKELETONS: "s.h5",
+                                           F.A_FEATURE_NAMES: '["a", "b", "c"]', F.A_N_POINTS: 8})
+        for sid in ("scan000", "scan001"):
+            g = f.create_group(F.scan_path(sid))
+            g.attrs[F.A_PRUNING_WEIGHT], g.attrs[F.A_POLE_DISTANCE] = 0.5, float("nan")
+            g.create_dataset(F.E_CANE_POINTS, data=np.zeros((5, 3), np.float32))
+            g.create_dataset(F.E_CORDON_POINTS, data=np.ones((3, 3), np.float32))
+            g.create_dataset(F.E_POINTS, data=np.zeros((8, 3), np.float32))
+            g.create_dataset(F.E_POINT_CLASSES, data=np.array([F.CANE] * 5 + [F.CORDON] * 3, np.uint8))
+            g.create_dataset(F.E_FEATURES, data=np.array([1.0, 2.0, np.nan]))
+            _skeleton_arrays(g.create_group(F.E_SKELETON))
+    out[F.KIND_PRUNING_WEIGHT] = root / "pw.h5"
+    return out
+
+
+def _put(f, path, data):
+    del f[path]
+    f.create_dataset(path, data=data)
+
+
+S0 = "/scans/scan000"
+SK = F.skeleton_path("scan000", "graph")
+PW = F.export_path("scan000", F.E_SKELETON)
+DAMAGE = [
+    # masks
+    ("masks", lambda f: _put(f, F.mask_path("scan000", "side"), np.zeros((7, 32, 40), np.int16)),
+     f"{S0}/masks/side: dtype int16, expected uint8"),
+    ("masks", lambda f: _put(f, F.mask_path("scan000", "side"), np.zeros((6, 32, 40), np.uint8)),
+     f"{S0}/masks/side: shape (6, 32, 40), expected (7, N, N)"),
+    ("masks", lambda f: f[F.mask_path("scan001", "down")].__setitem__((2, 0, 0), 9),
+     "/scans/scan001/masks/down[2]: class ids [9] outside the class table"),
+    ("masks", lambda f: _put(f, F.probabilities_path("scan000", "side"),
+                             np.zeros((7, 6, 30, 40), np.float16)),
+     f"{S0}/probabilities/side: image size (30, 40) differs from the masks' (32, 40)"),
+    ("masks", lambda f: f.__delitem__(f"{S0}/masks"), f"{S0}/masks: missing"),
+    # clouds
+    ("clouds", lambda f: _put(f, F.cloud_path("scan000", F.POINTS),
+                              f[F.cloud_path("scan000", F.POINTS)][()].astype(np.float64)),
+     f"{S0}/points: dtype float64, expected float32"),
+    ("clouds", lambda f: _put(f, F.cloud_path("scan000", F.COLORS), np.zeros((3, 3), np.uint8)),
+     f"{S0}: cloud arrays differ in length (points "),
+    ("clouds", lambda f: _put(f, F.cloud_path("scan000", F.PROVENANCE),
+                              f[F.cloud_path("scan000", F.PROVENANCE)][()] + np.int32([0, 7, 0, 0])),
+     f"{S0}/provenance: pair/position out of range"),
+    ("clouds", lambda f: _put(f, F.cloud_pose_path("scan001", "side"), np.zeros((6, 4, 4))),
+     "/scans/scan001/poses/side: shape (6, 4, 4), expected (7, 4, 4)"),
+    ("clouds", lambda f: f.__delitem__(F.cloud_path("scan001", F.POINT_CLASSES)),
+     "/scans/scan001/classes: missing"),
+    # skeletons
+    ("skeletons", lambda f: _put(f, f"{SK}/edges", np.array([[0, 1], [1, 3]], np.int64)),
+     f"{SK}/edges: index outside nodes (0..2, got 0..3)"),
+    ("skeletons", lambda f: _put(f, f"{SK}/radius", np.array([0.01], np.float64)),
+     f"{SK}/radius: length 1 != 2 edges"),
+    ("skeletons", lambda f: _put(f, f"{SK}/nodes", f[f"{SK}/nodes"][()].astype(np.float32)),
+     f"{SK}/nodes: dtype float32, expected float64"),
+    ("skeletons", lambda f: _put(f, f"{SK}/edges", np.zeros((2, 3), np.int64)),
+     f"{SK}/edges: shape (2, 3), expected (N, 2)"),
+    ("skeletons", lambda f: f.__delitem__(f"{SK}/cluster"), f"{SK}/cluster: missing"),
+    # pruning-weight export
+    ("pruning-weight", lambda f: f[f"{S0}/{F.E_POINT_CLASSES}"].__setitem__(0, F.POST),
+     f"{S0}/point_classes: class ids [3], expected cane (1) or cordon (2)"),
+    ("pruning-weight", lambda f: _put(f, f"{S0}/{F.E_POINTS}", np.zeros((7, 3), np.float32)),
+     f"{S0}/points: shape (7, 3), expected (8, 3)"),
+    ("pruning-weight", lambda f: _put(f, f"{S0}/{F.E_FEATURES}", np.zeros(3, np.float32)),
+     f"{S0}/features: dtype float32, expected float64"),
+    ("pruning-weight", lambda f: _put(f, f"{S0}/{F.E_FEATURES}", np.zeros(4)),
+     f"{S0}/features: shape (4,), expected (3,)"),
+    ("pruning-weight", lambda f: f.__delitem__(f"{S0}/{F.E_CORDON_POINTS}"),
+     f"{S0}/cordon_points: missing"),
+    ("pruning-weight", lambda f: _put(f, f"{PW}/edges", np.array([[0, 1], [-1, 2]], np.int64)),
+     f"{PW}/edges: index outside nodes"),
+    ("pruning-weight", lambda f: f.__delitem__(PW), f"{PW}: missing (the file was exported with"),
+]
+
+
+def test_every_kind_valid(kinds):
+    assert set(kinds) == set(F.KINDS)
+    for kind, path in kinds.items():
+        assert validate(path) == [], kind
+
+
+@pytest.mark.parametrize("kind, damage, line", DAMAGE, ids=[f"{k}: {l.split(': ', 1)[-1][:40]}"
+                                                             for k, _, l in DAMAGE])
+def test_each_kind_reports_damage(kinds, tmp_path, kind, damage, line):
+    bad = tmp_path / "bad.h5"
+    shutil.copy(kinds[kind], bad)
+    with h5py.File(bad, "r+") as f:
+        damage(f)
+    problems = validate(bad)
+    assert any(p.startswith(line) for p in problems), problems
+
+
+def test_validators_by_kind_and_root_contract(kinds, tmp_path):
+    assert validate(kinds["clouds"], F.KIND_CLOUDS) == []
+    assert validate(kinds["dataset"], F.KIND_CLOUDS) == [f"{kinds['dataset']}: not a clouds file "
+                                                        "(kind 'dataset')"]
+    assert "not a masks file (kind 'clouds')" in validate(kinds["clouds"], F.KIND_MASKS)[0]
+    odd = tmp_path / "odd.h5"
+    shutil.copy(kinds["masks"], odd)
+    with h5py.File(odd, "r+") as f:
+        f.attrs[F.A_KIND] = "meshes"
+    assert "unknown file kind 'meshes'" in validate(odd)[0]
+    with h5py.File(odd, "r+") as f:
+        f.attrs[F.A_KIND] = F.KIND_MASKS
+        del f.attrs[F.A_DATASET_SHA256]
+        f.attrs[F.A_VERSION] = 2
+    problems = validate(odd)
+    assert "/: attribute version=2, expected 1" in problems
+    assert "/: attribute dataset_sha256 missing in a 'masks' file" in problems
+
+
+def test_cli_check_and_info_on_every_kind(kinds, tmp_path, capsys):
+    from vine.cli import main
+
+    for kind, path in kinds.items():
+        assert main(["data", "check", str(path)]) == 0, kind
+        assert capsys.readouterr().out.strip() == f"{path}: ok"
+        assert main(["data", "info", str(path)]) == 0, kind
+        out = capsys.readouterr().out
+        assert out.startswith(f"{path}: {kind} file, vinedata v1") and "2" in out.splitlines()[1]
+        assert main(["data", "info", str(path), "--json"]) == 0
+        import json
+
+        s = json.loads(capsys.readouterr().out)
+        assert s["kind"] == kind and s["n_scans"] == 2
+    bad = tmp_path / "bad.h5"
+    shutil.copy(kinds["skeletons"], bad)
+    with h5py.File(bad, "r+") as f:
+        _put(f, f"{SK}/edges", np.array([[0, 1], [1, 5]], np.int64))
+    assert main(["data", "check", str(bad)]) == 1
+    assert f"{bad}: {SK}/edges: index outside nodes" in capsys.readouterr().err
+
+
+def test_info_summaries(kinds):
+    from vinedata.info import summarize
+
+    m = summarize(kinds["masks"])
+    assert m["images"] == 2 * 2 * 7 and m["with_probabilities"]
+    assert m["scans"][0]["pairs"]["side"] == {"positions": 7, "image_size": [32, 40],
+                                               "probabilities": True}
+    c = summarize(kinds["clouds"])
+    assert c["n_points"] == sum(s["n_points"] for s in c["scans"]) > 0
+    assert set(c["scans"][0]["classes"]) <= set(F.CLASSES) and c["scans"][0]["pairs"] == list(F.PAIRS)
+    s = summarize(kinds["skeletons"])
+    assert s["methods"] == ["graph"]
+    assert s["scans"][0]["methods"]["graph"] == {"nodes": 3, "segments": 2, "clusters": 1,
+                                                 "length_m": pytest.approx(0.2)}
+    p = summarize(kinds["pruning-weight"])
+    assert p["n_points"] == 8 and p["with_weight"] == 2 and p["feature_names"] == ["a", "b", "c"]
+    d = summarize(kinds["dataset"])
+    assert d["kind"] == "dataset" and d["labelled_images"] > 0 and "dataset" not in d

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from vinedata import format as F
 from vinedata.errors import VineError
-from vinedata.labels import mask_to_polygons, rasterize_polygons
+from vinedata.labels import fill_polygon, mask_to_polygons, rasterize_polygons, winding_numbers
 
 
 def test_square_with_hole():
@@ -18,6 +18,36 @@ def test_square_with_hole():
     m = rasterize_polygons([poly], (20, 20))
     assert m[2:18, 2:18].sum() // F.POST == 16 * 16 - 6 * 6  # the hole's interior is 6x6
     assert m[9, 9] == F.BACKGROUND and m[6, 6] == F.POST and m[0, 0] == F.BACKGROUND
+
+
+def test_winding_numbers_known_answer():
+    # a square traced twice: winding -2 at the pixel centres inside (its left edge runs up,
+    # -1 to its right, each time round), half-open on the border (left and top rows in)
+    sq = np.array([[1, 1], [4, 1], [4, 4], [1, 4]] * 2, float)
+    r0, c0, wind = winding_numbers(sq, (6, 6))
+    assert (r0, c0) == (1, 1) and wind.shape == (4, 4)
+    assert (wind[:3, :3] == -2).all() and (wind[3, :] == 0).all() and (wind[:, 3] == 0).all()
+    assert winding_numbers(sq + 10, (6, 6)) is None  # misses the image
+
+
+def test_fill_polygon_one_rule_hole_and_self_overlap():
+    # a polygon with a hole: the outline's pixels in, the hole's strict interior out
+    m = fill_polygon([[1, 1], [8, 1], [8, 8], [1, 8]], (10, 10), [[[3, 3], [6, 3], [6, 6], [3, 6]]])
+    want = np.zeros((10, 10), bool)
+    want[1:9, 1:9] = True
+    want[4:6, 4:6] = False
+    assert np.array_equal(m, want)
+    # self-overlapping: a square traced twice is wound twice, and filled (even-odd: empty)
+    twice = [[1, 1], [8, 1], [8, 8], [1, 8]] * 2
+    assert np.array_equal(fill_polygon(twice, (10, 10)), fill_polygon(twice[:4], (10, 10)))
+    # a pentagram: its doubly wound centre is filled too
+    a = np.deg2rad(90 + 144 * np.arange(5))
+    star = np.stack([20 + 15 * np.cos(a), 20 - 15 * np.sin(a)], 1)
+    m = fill_polygon(star, (40, 40))
+    assert m[20, 20] and m[8, 20] and not m[20, 3]
+    # rasterize_polygons paints exactly fill_polygon's pixels
+    poly = {"label": "leaf", "points": star.tolist()}
+    assert np.array_equal(rasterize_polygons([poly], (40, 40)) == F.LEAF, m)
 
 
 def test_priority_cane_over_leaf_over_cordon():

@@ -1,4 +1,5 @@
-"""Masks: §IV-B2 dilation for precision on constructed masks, masks-file writing and reading."""
+"""Masks: §IV-B2 dilation for precision on constructed masks, masks-file writing and reading,
+pixel scores."""
 
 from __future__ import annotations
 
@@ -8,9 +9,10 @@ import pytest
 
 from vinedata import format as F
 from vinedata.errors import VineError
-from vinedata.masks import (apply_dilation, degrade_edges, dilate_for_precision,
-                            dilation_precision_curve, masks_scan_ids, precision, read_masks,
-                            read_probabilities, write_masks_file)
+from vinedata.clouds.dilation import (apply_dilation, degrade_edges, dilate_for_precision,
+                                      dilation_precision_curve)
+from vinedata.masks import masks_scan_ids, read_masks, read_probabilities, write_masks_file
+from vinedata.scores import class_scores, confusion, precision, recall
 
 
 def _bar(h=40, w=60, half_width=5, row=20):
@@ -97,8 +99,7 @@ def test_masks_file_roundtrip_and_checks(tiny_h5, tmp_path):
 
 def test_mask_scores_known_confusion(tmp_path, tiny_h5):
     """One cane column of a tiny scan predicted as background: cane recall drops by a quarter."""
-    from vinedata import format as F
-    from vinedata.masks import mask_scores, write_masks_file
+    from vinedata.scores import mask_scores
     from vinedata.store import VineFile
 
     vf = VineFile(tiny_h5)
@@ -116,3 +117,28 @@ def test_mask_scores_known_confusion(tmp_path, tiny_h5):
     assert abs(s["cane"]["recall"] - 0.75) < 1e-12
     assert s["cordon"]["f1"] == 1.0 and np.isnan(s["sign"]["f1"])
     assert abs(s["macro"]["f1"] - np.nanmean([s[c]["f1"] for c in F.CLASSES])) < 1e-12
+
+
+def test_class_scores_of_a_known_confusion():
+    """Six cane pixels, two predicted as cordon; one background predicted as cane; no post,
+    leaf or sign anywhere (NaN, left out of the macro mean); 255 in either is not counted."""
+    truth = np.array([1, 1, 1, 1, 1, 1, 0, 0, 0, 2, 255, 1], np.uint8)
+    pred = np.array([1, 1, 1, 1, 2, 2, 0, 0, 1, 2, 1, 255], np.uint8)
+    conf = confusion(truth, pred)
+    assert conf.sum() == 10 and conf[F.CANE, F.CORDON] == 2 and conf[F.BACKGROUND, F.CANE] == 1
+    s = class_scores(conf)
+    assert s["cane"]["precision"] == pytest.approx(4 / 5) and s["cane"]["recall"] == pytest.approx(4 / 6)
+    assert s["cane"]["f1"] == pytest.approx(2 * 4 / (5 + 6)) and s["cane"]["pixels"] == 6
+    assert s["cordon"]["precision"] == pytest.approx(1 / 3) and s["cordon"]["recall"] == 1.0
+    assert s["background"]["f1"] == pytest.approx(2 * 2 / (2 + 3))
+    assert all(np.isnan(s[c]["f1"]) and np.isnan(s[c]["precision"]) for c in ("post", "leaf", "sign"))
+    assert s["macro"]["f1"] == pytest.approx(np.mean([s[c]["f1"] for c in ("background", "cane", "cordon")]))
+    # predicted but never true: precision 0, recall NaN, F1 0 (it counts in the macro mean)
+    s = class_scores(confusion(np.array([0, 0]), np.array([0, 3])))
+    assert s["post"]["precision"] == 0.0 and np.isnan(s["post"]["recall"]) and s["post"]["f1"] == 0.0
+    assert s["macro"]["f1"] == pytest.approx((2 / 3 + 0.0) / 2)
+    empty = class_scores(np.zeros((6, 6), np.int64))
+    assert np.isnan(empty["macro"]["f1"]) and empty["cane"]["pixels"] == 0
+    assert precision([1, 1, 0], [1, 0, 0]) == 0.5 and recall([1, 1, 0], [1, 0, 1]) == 0.5
+    assert np.isnan(precision([0, 0], [1, 1])) and np.isnan(recall([1, 1], [0, 0]))
+

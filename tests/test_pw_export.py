@@ -11,108 +11,27 @@ import numpy as np
 import pytest
 
 from vinedata import format as F
-from vinedata.clouds.fusion import write_scan_cloud
 from vinedata.errors import VineError
-from vinedata.testing import write_tiny_dataset
+from vinedata.testing import (CORDON_VOXELS, PIXEL_FOOTPRINT_M2, PRED_CANE_PIXELS,
+                              TRUE_CANE_PIXELS, VOX, cane_voxels_of, skeleton_len_of,
+                              voxel_points, write_vine_files)
 
-VOX = 0.02
-
-
-def cane_voxels_of(i: int) -> int:
-    """Scan i of the constructed files fills this many distinct 2 cm cane voxels."""
-    return 10 + 5 * i
-
-
-CORDON_VOXELS = 20
-
-
-def skeleton_len_of(i: int) -> float:
-    return 0.3 + 0.1 * i
-
-
-def _voxel_points(n_vox: int, axis: int, rng, per: int = 3, origin=(0.0, 0.0, 1.0)):
-    """`per` points inside each of `n_vox` consecutive 2 cm voxels along `axis`."""
-    base = np.zeros((n_vox, 3))
-    base[:, axis] = np.arange(n_vox) * VOX
-    base += np.floor(np.asarray(origin) / VOX) * VOX
-    pts = base[:, None, :] + rng.uniform(0.002, VOX - 0.002, (n_vox, per, 3))
-    return pts.reshape(-1, 3)
-
-
-def write_vine_files(tmp_path, n: int = 8, masks: bool = True) -> dict:
-    """A tiny dataset (pruning weight 0.5 + 0.1 i), its clouds, skeletons and masks files.
-
-    Scan i: cane cloud in cane_voxels_of(i) voxels, cordon in CORDON_VOXELS, a few post
-    points that no feature may count; skeleton of length skeleton_len_of(i); predicted
-    masks = true classes with the cane stripe narrowed from 4 to 2 columns.
-    """
-    ds = write_tiny_dataset(tmp_path / "d.h5", n_scans=n)
-    rng = np.random.default_rng(0)
-    paths = {"dataset": ds, "clouds": str(tmp_path / "c.h5"), "skeletons": str(tmp_path / "s.h5"),
-             "masks": str(tmp_path / "m.h5")}
-    with h5py.File(paths["clouds"], "w") as c, h5py.File(paths["skeletons"], "w") as s:
-        for f, kind in ((c, "clouds"), (s, "skeletons")):
-            f.attrs[F.A_FORMAT], f.attrs[F.A_VERSION], f.attrs[F.A_KIND] = F.FORMAT, F.VERSION, kind
-        for i in range(n):
-            sid = f"scan{i:03d}"
-            cane = _voxel_points(cane_voxels_of(i), 0, rng)
-            cordon = _voxel_points(CORDON_VOXELS, 1, rng, origin=(0.0, 0.5, 1.6))
-            post = _voxel_points(4, 2, rng, origin=(-0.5, 0.0, 0.0))
-            pts = np.concatenate([cane, cordon, post]).astype(np.float32)
-            cls = np.concatenate([np.full(len(cane), F.CANE), np.full(len(cordon), F.CORDON),
-                                  np.full(len(post), F.POST)]).astype(np.uint8)
-            # through the clouds writer, so the shared reader sees the full layout
-            n_pts = len(pts)
-            write_scan_cloud(c, sid, {"points": pts, "classes": cls,
-                                      "colors": np.zeros((n_pts, 3), np.uint8),
-                                      "provenance": np.zeros((n_pts, 4), np.int32),
-                                      "poses": {pair: np.tile(np.eye(4), (F.N_POSITIONS, 1, 1))
-                                                for pair in F.PAIRS}})
-            L = skeleton_len_of(i)
-            nodes = np.array([[0, 0, 1.0], [L / 2, 0, 1.0], [L / 2, 0, 1.0 + L / 2]])
-            s[F.skeleton_path(sid, "graph", "nodes")] = nodes
-            s[F.skeleton_path(sid, "graph", "edges")] = np.array([[0, 1], [1, 2]], np.int64)
-            s[F.skeleton_path(sid, "graph", "radius")] = np.full(2, 0.005)
-            s[F.skeleton_path(sid, "graph", "cluster")] = np.zeros(2, np.int64)
-    if masks:
-        from vinedata.masks import write_masks_file
-        from vinedata.store import VineFile
-
-        pred = {}
-        with VineFile(ds) as vf:
-            for scan in vf.scans():
-                for pair in scan.pairs:
-                    cls = scan.truth_classes(pair).copy()
-                    w = cls.shape[2]
-                    for col in (w // 2 - 2, w // 2 + 1):
-                        cls[:, :, col] = np.where(cls[:, :, col] == F.CANE, F.BACKGROUND,
-                                                  cls[:, :, col])
-                    pred.setdefault(scan.scan_id, {})[pair] = cls
-        write_masks_file(paths["masks"], ds, pred, params={"constructed": True})
-    return paths
-
-
-# tiny_scan: cane stripe 4 columns wide over rows 0..27 (the cordon covers the last 4 rows),
-# 7 positions x 2 pairs; fx = fy = 50 px, baseline 0.1 m, plane at 1 m.
-TRUE_CANE_PIXELS = 4 * 28 * 7 * 2
-PRED_CANE_PIXELS = 2 * 28 * 7 * 2
-PIXEL_FOOTPRINT_M2 = (1.0 / 50) ** 2
 
 
 def test_voxel_count_known():
-    from skeleton.vigor.export import voxel_count
+    from vinedata.geometry import voxel_count
 
     rng = np.random.default_rng(1)
-    assert voxel_count(_voxel_points(17, 0, rng, per=5)) == 17
-    assert voxel_count(np.zeros((0, 3))) == 0
+    assert voxel_count(voxel_points(17, 0, rng, per=5), VOX) == 17
+    assert voxel_count(np.zeros((0, 3)), VOX) == 0
     # negative coordinates: floor, not truncation, decides the cell
-    assert voxel_count(np.array([[-0.001, 0, 0], [0.001, 0, 0], [0.019, 0, 0]])) == 2
+    assert voxel_count(np.array([[-0.001, 0, 0], [0.001, 0, 0], [0.019, 0, 0]]), VOX) == 2
     with pytest.raises(VineError, match="NaN"):
-        voxel_count(np.array([[np.nan, 0, 0]]))
+        voxel_count(np.array([[np.nan, 0, 0]]), VOX)
 
 
 def test_cane_pixels_and_area_known(tiny_h5):
-    from skeleton.vigor.export import cane_pixel_count, cane_surface_area_m2, scan_masks
+    from skeleton.vigor.features import cane_pixel_count, cane_surface_area_m2, scan_masks
     from vinedata.store import VineFile
 
     with VineFile(tiny_h5) as vf:
@@ -147,7 +66,9 @@ def test_export_layout_features_and_dataset(tmp_path):
     import torch
     from torch.utils.data import DataLoader
 
-    from skeleton.vigor.export import FEATURE_NAMES, KIND, PruningWeightDataset, export_pruning_weight
+    from skeleton.vigor.dataset import PruningWeightDataset
+    from skeleton.vigor.export import export_pruning_weight
+    from skeleton.vigor.features import FEATURES as FEATURE_NAMES
 
     p = write_vine_files(tmp_path, n=5)
     out = tmp_path / "pw.h5"
@@ -155,7 +76,7 @@ def test_export_layout_features_and_dataset(tmp_path):
                               n_points=64, seed=3)
     assert s["scans"] == 5 and s["with_weight"] == 5
     with h5py.File(out) as f:
-        assert f.attrs[F.A_KIND] == KIND
+        assert f.attrs[F.A_KIND] == F.KIND_PRUNING_WEIGHT == "pruning-weight"
         assert json.loads(f.attrs["feature_names"]) == list(FEATURE_NAMES)
         g = f[F.scan_path("scan002")]
         assert g["cane_points"].shape == (3 * cane_voxels_of(2), 3)

@@ -34,7 +34,7 @@ def cloud_npy(tmp_path_factory):
 @pytest.fixture(scope="module")
 def clouds_h5(tmp_path_factory):
     """A clouds file per DESIGN.md: two scans, cane + cordon points and some leaf points."""
-    from vinedata.clouds.fusion import KIND, write_scan_cloud
+    from vinedata.clouds.file import KIND, write_scan_cloud
     from vinedata.store import write_root_attrs
 
     path = tmp_path_factory.mktemp("clouds") / "clouds.h5"
@@ -134,7 +134,7 @@ def test_run_bad_input_is_one_clear_line(case, message, cloud_npy, tmp_path, cap
 
 
 def test_batch_writes_every_scan_and_appends_a_variant(clouds_h5, tmp_path, capsys):
-    from vinedata.clouds.fusion import load_scan_cloud
+    from vinedata.clouds.file import load_scan_cloud
 
     out = tmp_path / "sk.h5"
     assert vine(["skeleton", "batch", str(clouds_h5), str(out), "--json"]) == 0

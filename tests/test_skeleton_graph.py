@@ -6,9 +6,13 @@ import warnings
 
 import numpy as np
 import pytest
+from scipy.sparse import coo_matrix
 
-from skeleton import graph as G
-from skeleton.graph import GraphSkeletonizer
+from vinedata.geometry import ScaleWarning
+
+from skeleton.graph import GraphSkeletonizer, StepTimer
+from skeleton.graph import fit, paper, refine
+from skeleton.graph.sparse import symmetric
 from skeleton.evaluate.samples import compare, cycle_rank, observed
 from skeleton.model import Skeleton
 from skeleton.tubes import join, polyline, sample_visible, vine_skeleton
@@ -85,16 +89,16 @@ def test_three_far_clusters_stay_three():
 # ---- the steps ------------------------------------------------------------------------------
 def test_voxel_downsample_centroids_and_counts():
     pts = np.array([[0.001, 0.001, 0.001], [0.003, 0.003, 0.003], [0.05, 0, 0]])
-    c, n = G.voxel_downsample(pts, 0.01)
+    c, n = paper.voxel_downsample(pts, 0.01)
     assert sorted(n.tolist()) == [1, 2]
     assert np.allclose(c[np.argmax(n)], [0.002, 0.002, 0.002])
 
 
 def test_radius_graph_and_spanning_forest():
     nodes = np.array([[0, 0, 0], [0.01, 0, 0], [0.02, 0, 0], [1, 0, 0], [1.01, 0, 0]], float)
-    g = G.radius_graph(nodes, 0.025)
+    g = paper.radius_graph(nodes, 0.025)
     assert g.nnz == 4  # 0-1, 0-2, 1-2, 3-4
-    tree, labels = G.spanning_forest(g)
+    tree, labels = paper.spanning_forest(g)
     assert tree.nnz == 3 and len(set(labels[:3])) == 1 and labels[3] == labels[4] != labels[0]
     assert tree[0, 2] == 0  # the long side of the triangle is what the MST drops
 
@@ -103,11 +107,11 @@ def test_close_cycles_joins_leaves_far_apart_on_the_tree_only():
     # a ring of 40 nodes (1.26 m) whose MST breaks one link; plus a 3-node spur
     th = np.linspace(0, 2 * np.pi, 40, endpoint=False)
     ring = np.stack([0.2 * np.cos(th), 0.2 * np.sin(th), np.zeros(40)], 1)
-    g = G.radius_graph(ring, 0.035)
-    tree, _ = G.spanning_forest(g)
-    closing = G.close_cycles(tree, g, 0.22)
+    g = paper.radius_graph(ring, 0.035)
+    tree, _ = paper.spanning_forest(g)
+    closing = paper.close_cycles(tree, g, 0.22)
     assert len(closing) == 1
-    assert G.close_cycles(tree, g, 2.0).shape == (0, 2)  # δ_l longer than the loop
+    assert paper.close_cycles(tree, g, 2.0).shape == (0, 2)  # δ_l longer than the loop
 
 
 def test_remove_barbs_drops_short_spurs_keeps_branches_and_loops():
@@ -118,11 +122,11 @@ def test_remove_barbs_drops_short_spurs_keeps_branches_and_loops():
     e = [(i, i + 1) for i in range(30)] + [(15, 31), (31, 32), (10, 33)] + \
         [(33 + i, 34 + i) for i in range(9)]
     e = np.array(e)
-    adj = G._sym(e, np.linalg.norm(nodes[e[:, 0]] - nodes[e[:, 1]], axis=1), len(nodes))
-    out = G.remove_barbs(adj, nodes, 0.03)
+    adj = symmetric(e, np.linalg.norm(nodes[e[:, 0]] - nodes[e[:, 1]], axis=1), len(nodes))
+    out = paper.remove_barbs(adj, nodes, 0.03)
     deg = np.diff(out.indptr)
     assert deg[31] == deg[32] == 0 and deg[42] == 1 and (deg == 3).sum() == 1
-    t = G.topology(out, nodes)
+    t = paper.topology(out, nodes)
     assert len(t.lengths) == 3 and np.isclose(t.lengths.sum(), 0.3 + 0.1, atol=1e-6)
 
 
@@ -132,12 +136,12 @@ def test_topology_collapses_a_loop_between_two_junctions_into_two_edges():
     tails = np.array([[0.2, 0, 0], [-0.2, 0, 0]])
     nodes = np.r_[ring, tails]
     e = np.array([(i, (i + 1) % 20) for i in range(20)] + [(0, 20), (10, 21)])
-    adj = G._sym(e, np.linalg.norm(nodes[e[:, 0]] - nodes[e[:, 1]], axis=1), len(nodes))
-    assert G.detect_loops(adj)[:20].all() and not G.detect_loops(adj)[20:].any()
-    t = G.topology(adj, nodes)
+    adj = symmetric(e, np.linalg.norm(nodes[e[:, 0]] - nodes[e[:, 1]], axis=1), len(nodes))
+    assert paper.detect_loops(adj)[:20].all() and not paper.detect_loops(adj)[20:].any()
+    t = paper.topology(adj, nodes)
     ends = np.sort(t.ends, axis=1).tolist()
     assert sorted(ends) == [[0, 10], [0, 10], [0, 20], [10, 21]]
-    ep, segs, _ = G.split_segments(t, nodes, 0.06)
+    ep, segs, _ = fit.split_segments(t, nodes, 0.06)
     # parallel edges must not collapse into one segment
     assert len(np.unique(np.sort(segs, axis=1), axis=0)) == len(segs)
 
@@ -147,9 +151,9 @@ def test_joint_fit_recovers_a_thick_axis_that_line_fit_pulls_to_the_camera():
     pts = sample_visible(truth, seed=5).astype(np.float64)
     ep = np.array([[0, -0.012, 1.0], [0.2, -0.012, 1.0], [0.4, -0.012, 1.0]])
     segs = np.array([[0, 1], [1, 2]])
-    seg = G.assign_points(pts, ep, segs, 0.05)
-    joint, r = G.fit_lines(pts, seg, ep, segs, joint=True)
-    lin, _ = G.fit_lines(pts, seg, ep, segs, joint=False)
+    seg = fit.assign_points(pts, ep, segs, 0.05)
+    joint, r = fit.fit_lines(pts, seg, ep, segs, joint=True)
+    lin, _ = fit.fit_lines(pts, seg, ep, segs, joint=False)
     assert np.abs(joint[:, 1]).max() < 0.001 and np.abs(r - 0.02).max() < 0.0007
     assert np.abs(lin[:, 1]).min() > 0.01  # the stereo bias the joint fit removes
 
@@ -158,16 +162,127 @@ def test_estimate_radii_balances_prior_smoothing_and_points():
     segs = np.array([[0, 1], [1, 2]])
     seg = np.r_[np.zeros(100, int), np.ones(100, int)]
     dist = np.r_[np.full(100, 0.004), np.full(100, 0.008)]
-    r = G.estimate_radii(dist, seg, segs, 3, prior_factor=0.0, smooth_factor=0.0)
+    r = fit.estimate_radii(dist, seg, segs, 3, prior_factor=0.0, smooth_factor=0.0)
     assert np.allclose(r, [0.004, 0.008])
     # γ_p = k, γ_s = 0: each radius halfway to the 5 mm prior
-    r = G.estimate_radii(dist, seg, segs, 3, prior_factor=1.0, smooth_factor=0.0)
+    r = fit.estimate_radii(dist, seg, segs, 3, prior_factor=1.0, smooth_factor=0.0)
     assert np.allclose(r, [0.0045, 0.0065])
     # smoothing pulls neighbours together, symmetrically
-    r = G.estimate_radii(dist, seg, segs, 3, prior_factor=0.0, smooth_factor=1.0)
+    r = fit.estimate_radii(dist, seg, segs, 3, prior_factor=0.0, smooth_factor=1.0)
     assert r[0] > 0.004 and r[1] < 0.008 and np.isclose(r.mean(), 0.006)
-    r = G.estimate_radii(np.full(200, 0.5), seg, segs, 3, prior_factor=0.0, smooth_factor=0.0)
+    r = fit.estimate_radii(np.full(200, 0.5), seg, segs, 3, prior_factor=0.0, smooth_factor=0.0)
     assert np.allclose(r, 0.06)  # clamped to the physical range
+
+
+def test_tree_distance_is_the_path_length_through_the_tree():
+    # a Y: 0-1-2 stem (1 cm steps), 2-3 and 2-4 arms of 2 cm and 3 cm; a separate tree 5-6
+    nodes = np.array([[0, 0, 0], [0.01, 0, 0], [0.02, 0, 0], [0.04, 0, 0], [0.02, 0.03, 0],
+                      [1, 0, 0], [1.05, 0, 0]], float)
+    e = np.array([[0, 1], [1, 2], [2, 3], [2, 4], [5, 6]])
+    # one entry per edge, as minimum_spanning_tree gives it
+    tree = coo_matrix((np.linalg.norm(nodes[e[:, 0]] - nodes[e[:, 1]], axis=1), e.T), shape=(7, 7)).tocsr()
+    d = paper.tree_distance(tree, np.array([0, 3, 4, 0, 5]), np.array([3, 4, 0, 0, 6]))
+    assert np.allclose(d, [0.04, 0.05, 0.05, 0.0, 0.05])
+
+
+def test_closed_forest_adds_the_closing_edges_and_drops_dropped_clusters():
+    nodes = np.array([[0, 0, 0], [0.01, 0, 0], [0.02, 0, 0], [1, 0, 0], [1.01, 0, 0]], float)
+    tree = symmetric(np.array([[0, 1], [1, 2], [3, 4]]), np.full(3, 0.01), 5)
+    keep = np.array([True, True, True, False, False])
+    adj = paper.closed_forest(tree, np.array([[0, 2]]), nodes, keep)
+    assert sorted(map(tuple, np.argwhere(adj.toarray() > 0).tolist())) == \
+        [(0, 1), (0, 2), (1, 0), (1, 2), (2, 0), (2, 1)]
+    assert np.isclose(adj[0, 2], 0.02)
+
+
+def test_keep_connected_readmits_the_longest_redundant_bridge_only():
+    # parts {0, 1} and {2, 3} (edge 0 and edge 1 stay); edges 2 (long) and 3 (short) both
+    # bridge them and are redundant, edge 4 is redundant inside part {0, 1}
+    ends = np.array([[0, 1], [2, 3], [1, 2], [0, 3], [0, 1]])
+    lengths = np.array([0.1, 0.1, 0.3, 0.2, 0.05])
+    red = np.array([False, False, True, True, True])
+    out = refine.keep_connected(ends, lengths, red, red.copy(), 4)
+    assert out.tolist() == [False, False, False, True, True]
+    assert red.tolist() == [False, False, True, True, True]  # the input is left alone
+    # leaf edges (not inner) are never re-admitted
+    assert refine.keep_connected(ends, lengths, red, np.zeros(5, bool), 4).tolist() == red.tolist()
+
+
+def test_fit_subsets_keep_a_bounded_random_share_per_segment():
+    seg = np.r_[np.full(100, 0), np.full(10, 1), np.full(5, -1)]
+    m = fit.per_segment_subset(seg, 48)
+    assert m[:100].sum() == 48 and m[100:110].all() and not m[110:].any()
+    assert fit.per_segment_subset(seg, None).tolist() == (seg >= 0).tolist()
+    pts = np.arange(300.0).reshape(100, 3)
+    sub = fit.fit_subset(pts, 2, 10, seed=0)
+    assert len(sub) == 20 and len(np.unique(sub[:, 0])) == 20
+    assert fit.fit_subset(pts, 3, 48, seed=0) is pts  # fewer points than asked: all of them
+
+
+def test_point_distances_and_mean_radii_on_a_known_segment():
+    ep = np.array([[0, 0, 0], [1, 0, 0.0]])
+    segs = np.array([[0, 1]])
+    pts = np.array([[0.5, 0.004, 0], [0.2, 0, 0.006], [5, 5, 5]])
+    seg = np.array([0, 0, -1])
+    assert np.allclose(fit.point_distances(pts, seg, ep, segs), [0.004, 0.006, 0.0])
+    assert np.allclose(fit.mean_radii(pts, seg, ep, segs), [0.005])
+
+
+def test_drop_short_clusters_removes_only_the_short_one():
+    nodes = np.array([[0, 0, 0], [0.1, 0, 0], [1, 0, 0], [1.01, 0, 0]], float)
+    sk = Skeleton.from_graph(nodes, np.array([[0, 1], [2, 3]]), [0.005, 0.006])
+    out = refine.drop_short_clusters(sk, 0.04)
+    assert len(out.edges) == 1 and np.allclose(out.nodes, nodes[:2]) and out.radius.tolist() == [0.005]
+
+
+# ---- the skeletonizer's conventions -----------------------------------------------------------
+def test_step_timer_sums_wall_and_cpu_seconds_per_step():
+    out = {}
+    timer = StepTimer(out)
+    for _ in range(2):
+        with timer("a"):
+            sum(range(20000))
+    with timer("b"):
+        pass
+    assert list(out) == ["a", "b"]
+    assert all(len(v) == 2 and v[0] >= 0 and v[1] >= 0 for v in out.values())
+    with timer("a"):
+        time_before = list(out["a"])
+        sum(range(20000))
+    assert out["a"][0] >= time_before[0]  # repeats add up
+    with StepTimer()("a"):  # no dict: nothing is recorded, nothing fails
+        pass
+
+
+def test_run_times_every_step_of_the_pipeline():
+    truth = join(polyline(line([0, 0, 1.0], [0.5, 0, 1.0]), 0.005))
+    t = {}
+    GraphSkeletonizer().run(sample_visible(truth, seed=1), timings=t)
+    assert {"voxel_downsample", "radius_graph", "spanning_forest", "close_cycles", "remove_barbs",
+            "topology", "assign_points", "fit_lines", "estimate_radii"} <= set(t)
+
+
+def test_parameters_round_trip_and_are_what_the_skeleton_records():
+    from sklearn.base import clone
+
+    p = GraphSkeletonizer(voxel_m=0.012, close_cycles=False)
+    params = p.get_params()
+    assert params["voxel_m"] == 0.012 and params["close_cycles"] is False
+    assert GraphSkeletonizer(**params).get_params() == params
+    q = clone(p)
+    assert q is not p and q.get_params() == params
+    assert p.set_params(voxel_m=0.02) is p and p.voxel_m == 0.02
+    truth = join(polyline(line([0, 0, 1.0], [0.5, 0, 1.0]), 0.005))
+    sk = GraphSkeletonizer().run(sample_visible(truth, seed=1))
+    # the keys, values and order every skeleton file has recorded since the first release
+    assert list(sk.params.items()) == [
+        ("method", "graph"), ("voxel_m", 0.015), ("neighbour_radius_m", 0.035),
+        ("barb_length_m", 0.03), ("loop_length_m", 0.22), ("segment_m", 0.06),
+        ("min_cluster_points", 8), ("min_cluster_m", 0.04), ("close_cycles", True),
+        ("smooth_iterations", 0), ("prune_redundant", True), ("fit", "joint"),
+        ("radius_prior_m", 0.005), ("prior_factor", 0.05), ("smooth_factor", 0.1),
+        ("radius_min_m", 0.001), ("radius_max_m", 0.06), ("assign_m", 0.03),
+        ("fit_points_per_segment", 48), ("fit_iterations", 5), ("huber_m", 0.002), ("seed", 0)]
 
 
 # ---- accuracy against the true skeleton ---------------------------------------------------
@@ -221,7 +336,7 @@ def test_non_finite_rows_are_dropped_with_a_warning():
 def test_millimetre_cloud_warns_about_scale():
     truth = join(polyline(line([0, 0, 1.0], [0.5, 0, 1.0]), 0.005))
     pts = sample_visible(truth, seed=1) * 1000.0
-    with pytest.warns(G.ScaleWarning, match="millimetres"):
+    with pytest.warns(ScaleWarning, match="millimetres"):
         # in millimetres every voxel holds one point and no cluster survives
         with pytest.warns(RuntimeWarning, match="no skeleton"):
             GraphSkeletonizer().run(pts)
@@ -235,10 +350,14 @@ def test_wrong_shape_and_bad_parameters_raise_vine_error():
 
     with pytest.raises(VineError, match="shape"):
         GraphSkeletonizer().run(np.zeros((10, 2)))
+    pts = np.random.default_rng(0).random((50, 3))
+    # scikit-learn's convention: __init__ only stores; values are checked when work starts
     with pytest.raises(VineError, match="fit"):
-        GraphSkeletonizer(fit="cubic")
+        GraphSkeletonizer(fit="cubic").run(pts)
     with pytest.raises(VineError, match="voxel_m"):
-        GraphSkeletonizer(voxel_m=0)
+        GraphSkeletonizer(voxel_m=0).run(pts)
+    with pytest.raises(VineError, match="neighbour_radius_m"):
+        GraphSkeletonizer().set_params(neighbour_radius_m="wide").run(pts)
 
 
 @pytest.mark.slow

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -18,7 +17,7 @@ from vinedata.errors import VineError
 from vinedata.store import VineFile
 from vinedata.synth import generate_scan, labelled_plan, synthesize
 from vinedata.synth.analysis import cane_contacts
-from vinedata.synth.growth import build_scene, skeleton_arrays
+from vinedata.synth.growth import build_scene
 from vinedata.synth.mesh import tube_mesh
 from vinedata.validate import validate
 

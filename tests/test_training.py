@@ -32,8 +32,8 @@ def tiny4(tmp_path_factory):
     return write_tiny_dataset(tmp_path_factory.mktemp("tiny4") / "tiny4.h5", n_scans=4)
 
 
-def fit_args(data, root, epochs=2, name="run"):
-    return ["fit", "--config", str(REPO / "training/configs/unet-quick.yaml"), "--data.path", str(data),
+def fit_args(data, root, epochs=2, name="run", config=str(REPO / "training/configs/unet-quick.yaml")):
+    return ["fit", "--config", config, "--data.path", str(data),
             "--trainer.max_epochs", str(epochs), "--trainer.default_root_dir", str(root),
             "--trainer.logger.init_args.save_dir", str(root),
             "--trainer.logger.init_args.name", name, *QUICK]
@@ -154,11 +154,12 @@ def test_labelled_images_and_scan_images(tiny4, tmp_path):
 
 @pytest.fixture(scope="module")
 def fitted(tiny4, tmp_path_factory):
-    """One two-epoch `vine train fit` shared by the tests below (its log folder)."""
+    """One two-epoch `vine train fit` shared by the tests below (its log folder); the config
+    named as a shipped one."""
     from training.cli import main
 
     root = tmp_path_factory.mktemp("fit")
-    assert main(fit_args(tiny4, root, epochs=2)) == 0
+    assert main(fit_args(tiny4, root, epochs=2, config="unet-quick")) == 0
     return root / "run" / "version_0"
 
 
@@ -230,7 +231,7 @@ def test_killed_run_resumes_from_last_checkpoint_to_the_same_epoch_count(tiny4, 
 def test_trainer_devices_strategy_num_nodes_pass_through(tiny4, tmp_path):
     from lightning.pytorch.strategies import DDPStrategy
 
-    from training.cli import run_lightning
+    from training.lightning import run_lightning
 
     cli = run_lightning(fit_args(tiny4, tmp_path)[1:] + [
         "--trainer.accelerator", "cpu", "--trainer.devices", "2", "--trainer.strategy", "ddp",
@@ -285,9 +286,9 @@ def test_predict_file_matches_model_output(tiny4, tmp_path):
 
 @pytest.mark.slow  # two more fits (~30 s on the shared machine); `make test-all` runs it
 def test_compare_writes_table_and_figure(tiny4, tmp_path):
-    from training.compare import main
+    from training.cli import main
 
-    assert main([str(tiny4), str(tmp_path / "cmp"), "--models", "unet", "--augment", "none",
+    assert main(["compare", str(tiny4), str(tmp_path / "cmp"), "--models", "unet", "--augment", "none",
                  "geometric", "--epochs", "1", "--", *QUICK]) == 0
     rows = (tmp_path / "cmp/results.csv").read_text().splitlines()
     assert len(rows) == 3 and rows[0].startswith("model,augment")
@@ -295,7 +296,7 @@ def test_compare_writes_table_and_figure(tiny4, tmp_path):
     assert "| unet | geometric |" in md and "cane" in md
     assert (tmp_path / "cmp/f1.png").stat().st_size > 5000
     with pytest.raises(VineError, match="unknown model"):
-        main([str(tiny4), str(tmp_path / "cmp2"), "--models", "vgg"])
+        main(["compare", str(tiny4), str(tmp_path / "cmp2"), "--models", "vgg"])
 
 
 def test_exported_float16_checkpoint_predicts_like_the_original(tiny4, fitted, tmp_path):
@@ -313,3 +314,107 @@ def test_exported_float16_checkpoint_predicts_like_the_original(tiny4, fitted, t
     assert torch.load(dst, weights_only=False)["vineskel_card"]["note"] == "test"
     with pytest.raises(VineError, match="exists"):
         export_checkpoint(src, dst)
+
+
+# -- shipped checkpoint and configs, the command layer ----------------------------------------
+
+SHIPPED_SHA256 = "06527b6029e70681a6dc61e1d72aec5fdd5a46c4d29d01e508c52e950e76c8f3"
+
+
+def test_shipped_checkpoint_and_configs_are_found_by_name_inside_the_package(tmp_path, monkeypatch):
+    import hashlib
+
+    import yaml
+
+    import training
+    from training.shipped import (checkpoint_names, checkpoint_path, config_names, config_path,
+                                  resolve_checkpoint, resolve_config)
+
+    pkg = Path(training.__file__).parent
+    assert "unet-synth" in checkpoint_names()
+    assert {f"{m}-{v}" for m in ("fcn", "unet", "bisenet", "segformer")
+            for v in ("quick", "full")} <= set(config_names())
+    ck = checkpoint_path("unet-synth")
+    assert ck == pkg / "checkpoints" / "unet-synth.ckpt" == checkpoint_path("unet-synth.ckpt")
+    assert hashlib.sha256(ck.read_bytes()).hexdigest() == SHIPPED_SHA256  # the same bytes
+    assert yaml.safe_load(config_path("unet-quick").read_text())["model"]["arch"] == "unet"
+    with pytest.raises(VineError, match="no shipped checkpoint 'vgg'; shipped: unet-synth"):
+        checkpoint_path("vgg")
+    with pytest.raises(VineError, match="no shipped config 'unet-huge'"):
+        config_path("unet-huge")
+
+    monkeypatch.chdir(tmp_path)
+    assert resolve_checkpoint("unet-synth") == resolve_checkpoint("unet-synth.ckpt") == str(ck)
+    assert resolve_config("unet-quick.yaml") == str(config_path("unet-quick"))
+    # paths are left alone: with a folder, unknown names, and a file that exists (it wins)
+    assert resolve_checkpoint("checkpoints/unet-synth.ckpt") == "checkpoints/unet-synth.ckpt"
+    assert resolve_checkpoint("vgg.ckpt") == "vgg.ckpt"
+    assert resolve_config("{trainer: {max_epochs: 1}}") == "{trainer: {max_epochs: 1}}"
+    (tmp_path / "unet-synth.ckpt").write_bytes(b"mine")
+    assert resolve_checkpoint("unet-synth.ckpt") == "unet-synth.ckpt"
+
+
+def test_flag_values_are_rewritten_in_both_spellings():
+    from training.commands.lightning import _flag, _rewrite
+
+    argv = ["fit", "--config", "a", "--config=b", "--data.path", "d.h5", "--ckpt_path"]
+    assert _rewrite(argv, "--config", str.upper) == ["fit", "--config", "A", "--config=B",
+                                                      "--data.path", "d.h5", "--ckpt_path"]
+    assert _flag(argv, "--config") == "a" and _flag(argv, "--data.path") == "d.h5"
+    assert _flag(argv, "--ckpt_path") is None  # no value after it: LightningCLI's error
+
+
+def test_predict_with_the_shipped_checkpoint_by_name(tiny4, tmp_path, monkeypatch):
+    import h5py
+
+    from training.cli import main
+    from training.shipped import checkpoint_path
+    from vinedata.masks import masks_scan_ids
+
+    monkeypatch.chdir(tmp_path)  # nothing named unet-synth here: the shipped one is used
+    out = tmp_path / "masks.h5"
+    assert main(["predict", "--ckpt_path", "unet-synth", "--data.path", str(tiny4), "--out", str(out),
+                 "--data.predict_scans", "[scan001]", "--trainer.enable_progress_bar", "false"]) == 0
+    assert masks_scan_ids(out) == ["scan001"]
+    with h5py.File(out) as f:
+        params = json.loads(f.attrs["params"])
+    assert params["ckpt"] == str(checkpoint_path("unet-synth")) and params["arch"] == "unet"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["masks.h5"]  # no config.yaml dropped
+
+
+def test_train_group_lists_every_command_and_compare_takes_overrides_after_dashes(tiny4, tmp_path, capsys):
+    from training.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    listing = capsys.readouterr().out
+    for cmd in ("fit", "validate", "test", "predict", "compare"):
+        assert f"\n    {cmd} " in listing
+    # the model check runs before any training; the `--` overrides parse
+    with pytest.raises(VineError, match="unknown model 'vgg'"):
+        main(["compare", str(tiny4), str(tmp_path / "c"), "--models", "vgg", "--epochs", "1",
+              "--", "--data.crop", "32", "--model.arch_kwargs", "{base: 8}"])
+
+
+def test_run_group_hands_what_follows_dashes_to_a_passthrough_command(tmp_path, monkeypatch):
+    from vinedata.cli_util import run_group
+
+    (tmp_path / "echo_cmd.py").write_text(textwrap.dedent('''
+        PASSTHROUGH = True
+        seen = []
+        def add_arguments(p):
+            p.add_argument("a")
+            p.add_argument("--n", type=int)
+            p.set_defaults(passthrough=[])
+        def run(args):
+            seen.append((args.a, args.n, args.passthrough))
+            return 0
+    '''))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import echo_cmd
+
+    cmds = {"echo": ("echo_cmd", "echo")}
+    assert run_group("t", "", cmds, ["echo", "x", "--n", "3", "--", "--n", "4", "y"]) == 0
+    assert run_group("t", "", cmds, ["echo", "x"]) == 0
+    assert echo_cmd.seen == [("x", 3, ["--n", "4", "y"]), ("x", None, [])]

@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from skeleton.vigor.model import (FEATURES, KICHERER, MILLAN, OURS, VigorModel, drop_one,
-                            evaluate_splits, feature_table, split_indices)
-from test_pw_export import (CORDON_VOXELS, PIXEL_FOOTPRINT_M2, PRED_CANE_PIXELS,
-                            TRUE_CANE_PIXELS, cane_voxels_of, skeleton_len_of, write_vine_files)
+from skeleton.vigor.features import FEATURES, KICHERER, MILLAN, OURS, feature_table
+from skeleton.vigor.model import VigorModel, drop_one, evaluate_splits, split_indices
 from vinedata.errors import VineError
+from vinedata.testing import (CORDON_VOXELS, PIXEL_FOOTPRINT_M2, PRED_CANE_PIXELS,
+                              TRUE_CANE_PIXELS, cane_voxels_of, skeleton_len_of, write_vine_files)
 
 
 def _linear_data(n=60, seed=0, noise=1e-3):
@@ -56,6 +56,43 @@ def test_splits_reproducible_by_seed():
     r2 = evaluate_splits(X, y, folds=20, seed=3)
     r3 = evaluate_splits(X, y, folds=20, seed=4)
     assert np.array_equal(r1.r2, r2.r2) and not np.array_equal(r1.r2, r3.r2)
+
+
+def test_shuffle_splits_are_70_30_disjoint_and_sklearns():
+    from sklearn.model_selection import ShuffleSplit
+
+    for n, n_test in ((10, 3), (40, 12), (41, 13)):  # ShuffleSplit: ceil(0.3 n) test vines
+        splits = split_indices(n, folds=25, test_size=0.3, seed=5)
+        want = ShuffleSplit(n_splits=25, test_size=0.3, random_state=5).split(np.zeros((n, 1)))
+        assert len(splits) == 25
+        for (tr, te), (wtr, wte) in zip(splits, want):
+            assert len(te) == n_test and len(tr) == n - n_test
+            assert not set(tr) & set(te) and sorted([*tr, *te]) == list(range(n))
+            assert np.array_equal(tr, wtr) and np.array_equal(te, wte)
+    with pytest.raises(VineError, match="fewer than 2"):
+        split_indices(5, test_size=0.2)
+    with pytest.raises(VineError, match="--test-size"):
+        split_indices(10, test_size=1.0)
+    with pytest.raises(VineError, match="--folds"):
+        split_indices(10, folds=0)
+
+
+def test_cross_validate_scores_equal_a_hand_loop():
+    """`cross_validate` over the ShuffleSplit splits gives the numbers of fitting each split."""
+    from sklearn.metrics import mean_squared_error, r2_score
+
+    X, y, _ = _linear_data(n=30, noise=0.3)
+    r = evaluate_splits(X, y, folds=15, seed=9)
+    oof_sum, oof_n = np.zeros(30), np.zeros(30)
+    for k, (tr, te) in enumerate(split_indices(30, 15, 0.3, 9)):
+        p = VigorModel().fit(X[tr], y[tr]).predict(X[te])
+        assert r.r2[k] == r2_score(y[te], p)
+        assert r.rmse[k] == np.sqrt(mean_squared_error(y[te], p))
+        oof_sum[te] += p
+        oof_n[te] += 1
+    tested = oof_n > 0
+    assert np.allclose(r.oof_mean[tested], oof_sum[tested] / oof_n[tested], rtol=0, atol=1e-12)
+    assert np.isnan(r.oof_mean[~tested]).all()
 
 
 def test_every_model_sees_the_same_splits():
@@ -168,7 +205,7 @@ def test_skeleton_length_computed_when_no_skeletons_file(tmp_path):
 
 
 def test_true_features_match_synthetic_truth(synth_h5):
-    from skeleton.vigor.model import TRUE_FEATURES, true_features
+    from skeleton.vigor.features import TRUE_FEATURES, true_features
     from vinedata.store import VineFile
 
     with VineFile(synth_h5) as vf:
@@ -186,9 +223,10 @@ def test_true_features_match_synthetic_truth(synth_h5):
 @pytest.mark.slow
 def test_synthetic_pipeline_end_to_end(tmp_path):
     """Six synthetic vines: synth -> clouds (true classes) -> features, report, export."""
-    from skeleton.vigor.model import CEILING, vigor_report
+    from skeleton.vigor.dataset import PruningWeightDataset
+    from skeleton.vigor.export import export_pruning_weight
+    from skeleton.vigor.report import CEILING, vigor_report
     from vinedata.clouds.fusion import build_clouds
-    from skeleton.vigor.export import PruningWeightDataset, export_pruning_weight
     from vinedata.synth import synthesize
 
     ds = synthesize(tmp_path / "s.h5", n_scans=6, seed=2, preset="test")
@@ -202,7 +240,7 @@ def test_synthetic_pipeline_end_to_end(tmp_path):
     assert 0.5 < means["skeleton_length_m"] < 200 and means["cane_pixels"] > 1000
     assert 0.7 < means["pole_distance_m"] < 1.4
     t = feature_table(ds, clouds)
-    from skeleton.vigor.model import true_feature_table
+    from skeleton.vigor.features import true_feature_table
 
     Xt = true_feature_table(ds, t.scan_ids)
     # the synthetic weight is cane volume x density + a few % noise

@@ -1,4 +1,5 @@
-"""`vine train compare`: every model x augmentation preset on one dataset (paper Fig. 3).
+"""The comparison study of `vine train compare`: every model x augmentation preset on one
+dataset (paper Fig. 3).
 
 Each run is `vine train fit` with the model's config (the `quick` variant by default) and
 the preset, followed by `vine train test` of its best checkpoint; per-class and macro test
@@ -11,7 +12,6 @@ a `result.json`, so a study that was interrupted picks up where it stopped.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
@@ -23,22 +23,20 @@ from typing import Sequence
 from vinedata import format as F
 from vinedata.errors import VineError
 
-CONFIG_DIR = Path(__file__).parent / "configs"
 MODELS = ("fcn", "unet", "bisenet", "segformer")
 
 
 def run_one(data: str, out: Path, model: str, augment: str, variant: str,
             epochs: int | None, overrides: list[str]) -> dict:
     """Fit one model with one preset, test its best checkpoint, return the test scores."""
-    from training.cli import run_lightning
+    from training.lightning import run_lightning
+    from training.shipped import config_path
 
     name = f"{model}-{augment}"
     done = out / "runs" / name / "result.json"
     if done.exists():
         return json.loads(done.read_text())
-    cfg = CONFIG_DIR / f"{model}-{variant}.yaml"
-    if not cfg.exists():
-        raise VineError(f"no config {cfg.name} in {CONFIG_DIR}")
+    cfg = config_path(f"{model}-{variant}")
     argv = ["--config", str(cfg), "--data.path", data, "--data.augment", augment,
             "--trainer.default_root_dir", str(out / "runs"),
             "--trainer.logger.init_args.save_dir", str(out / "runs"),
@@ -146,31 +144,3 @@ def compare(data: str, out: str | Path, models: Sequence[str] = MODELS,
             write_table(rows, out)
     plot(rows, out / "f1.png", title=f"{Path(data).name}: test F1 per class")
     return rows
-
-
-def main(argv: Sequence[str]) -> int:
-    argv = list(argv)
-    overrides: list[str] = []
-    if "--" in argv:
-        i = argv.index("--")
-        argv, overrides = argv[:i], argv[i + 1:]
-    p = argparse.ArgumentParser(prog="vine train compare",
-                                description="Train every model x augmentation preset; test F1 "
-                                            "table (CSV, Markdown) and grouped bar figure. "
-                                            "Arguments after -- go to each LightningCLI fit.")
-    p.add_argument("data", help="dataset file (.h5)")
-    p.add_argument("out", help="output folder (runs/, results.csv, results.md, f1.png)")
-    p.add_argument("--models", nargs="+", default=list(MODELS))
-    p.add_argument("--augment", nargs="+", default=["geometric"],
-                   help="presets: none geometric photometric both")
-    p.add_argument("--variant", default="quick", choices=["quick", "full"])
-    p.add_argument("--epochs", type=int, default=None, help="override max_epochs")
-    p.add_argument("--json", action="store_true", help="print the rows as JSON")
-    a = p.parse_args(argv)
-    rows = compare(a.data, a.out, a.models, a.augment, a.variant, a.epochs, overrides)
-    if a.json:
-        from vinedata.cli_util import print_json
-        print_json(rows)
-    else:
-        sys.stdout.write((Path(a.out) / "results.md").read_text())
-    return 0

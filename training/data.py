@@ -11,7 +11,6 @@ training crops are `crop` pixels square, which is what makes CPU training feasib
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import lightning as L

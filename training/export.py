@@ -1,7 +1,10 @@
 """Shrink a training checkpoint into a shippable one: weights only (float16), the
 hyper-parameters LightningCLI and `load_from_checkpoint` need, the data split, and a card.
 
-    .venv/bin/python -m training.export RUN/checkpoints/best-XXX.ckpt checkpoints/unet-synth.ckpt
+    .venv/bin/python -m training.export RUN/checkpoints/best-XXX.ckpt training/checkpoints/NAME.ckpt
+
+(a checkpoint in `training/checkpoints/` ships in the package and is found by NAME; its model
+card goes in the repository's `checkpoints/README.md`)
 """
 
 from __future__ import annotations

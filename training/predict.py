@@ -18,7 +18,8 @@ from lightning.pytorch.callbacks import BasePredictionWriter
 from vinedata import format as F
 from vinedata.atomic import check_writable
 from vinedata.errors import VineError
-from vinedata.masks import MasksWriter, apply_dilation
+from vinedata.clouds.dilation import apply_dilation
+from vinedata.masks import MasksWriter
 from vinedata.torch_data import parse_ref
 
 
@@ -97,8 +98,9 @@ def predict_file(ckpt_path: str | os.PathLike, dataset: str | os.PathLike, out: 
     import lightning as L
 
     from training.data import VineDataModule
-    from training.module import SegModule
+    from training.shipped import resolve_checkpoint
 
+    ckpt_path = resolve_checkpoint(ckpt_path)
     if not Path(ckpt_path).is_file():
         raise VineError(f"{ckpt_path}: no such checkpoint")
     model = load_model(ckpt_path)
@@ -112,10 +114,11 @@ def predict_file(ckpt_path: str | os.PathLike, dataset: str | os.PathLike, out: 
 
 
 def load_model(ckpt_path: str | os.PathLike):
-    """A SegModule from a checkpoint, in eval mode, on the CPU."""
-    import torch
-
+    """A SegModule from a checkpoint (a file, or a shipped one by name), in eval mode, on the CPU."""
     from training.module import SegModule
+    from training.shipped import resolve_checkpoint
+
+    ckpt_path = resolve_checkpoint(ckpt_path)
 
     try:
         model = SegModule.load_from_checkpoint(str(ckpt_path), map_location="cpu")

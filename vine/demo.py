@@ -21,8 +21,8 @@ from vinedata.errors import VineError
 
 from vine.report import Report, Section, Table
 
-REPO = Path(__file__).resolve().parent.parent
-DEFAULT_CKPT = REPO / "checkpoints" / "unet-synth.ckpt"
+# The shipped UNet, by name: training.shipped finds it inside the installed package.
+DEFAULT_CKPT = "unet-synth"
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -35,7 +35,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--segmentation", default="checkpoint", choices=["checkpoint", "train", "truth"],
                    help="where cane masks come from: the shipped UNet checkpoint (default), a "
                         "quick UNet trained first, or the synthetic true labels")
-    p.add_argument("--ckpt", default=str(DEFAULT_CKPT), help="segmentation checkpoint")
+    p.add_argument("--ckpt", default=DEFAULT_CKPT,
+                   help=f"segmentation checkpoint: a file, or a shipped one by name "
+                        f"(default {DEFAULT_CKPT})")
     p.add_argument("--folds", type=int, default=100, help="random 70/30 splits for vigor")
     p.add_argument("--overwrite", action="store_true", help="replace an existing demo folder's files")
     return p
@@ -107,32 +109,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.segmentation == "truth":
         sec.text.append("Masks: the synthetic true labels (--segmentation truth); no model runs.")
     else:
+        from training.shipped import resolve_checkpoint
+
         ckpt = args.ckpt
         if args.segmentation == "train":
             ckpt_dir = out / "train"
-            run("2. Segmentation", ["train", "fit", "--config",
-                                    REPO / "training" / "configs" / "unet-quick.yaml",
-                                    "--data.path", data, "--trainer.default_root_dir", ckpt_dir],
+            run("2. Segmentation", ["train", "fit", "--config", "unet-quick",
+                                    "--data.path", data, "--trainer.default_root_dir", ckpt_dir,
+                                    # checkpoints go under the logger's folder, not the root dir
+                                    "--trainer.logger.init_args.save_dir", ckpt_dir],
                 section=sec)
             found = sorted(ckpt_dir.rglob("last.ckpt")) or sorted(ckpt_dir.rglob("*.ckpt"))
             if not found:
                 raise VineError("demo: training wrote no checkpoint")
             ckpt = str(found[0])
-        elif not Path(ckpt).exists():
+        elif not Path(resolve_checkpoint(ckpt)).is_file():
             raise VineError(f"demo: no checkpoint at {ckpt}; use --segmentation train or truth")
         run("2. Segmentation", ["train", "predict", "--ckpt_path", ckpt, "--data.path", data,
                                 # LightningCLI's booleans take a value
                                 "--out", masks, *(["--overwrite", "true"] if ow else [])],
             section=sec)
         mask_args = ["--masks", masks]
-        from vinedata.masks import mask_scores
+        from vinedata.scores import mask_scores
 
         scores = mask_scores(data, masks)
         sec.tables.append(Table(
             [{"class": c, "precision": v.get("precision", float("nan")),
               "recall": v.get("recall", float("nan")), "F1": v["f1"]} for c, v in scores.items()],
             caption="predicted masks against the true labels, every image "
-                    "(vinedata.masks.mask_scores); the checkpoint never saw these scans"))
+                    "(vinedata.scores.mask_scores); the checkpoint never saw these scans"))
 
     (out / "figures" / "clouds").mkdir(parents=True, exist_ok=True)
     sec, _ = run("3. Fused point clouds", ["data", "clouds", data, clouds, *(mask_args or ["--labels", "truth"]),

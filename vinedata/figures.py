@@ -8,16 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from vinedata import format as F
-
-# Class colours for overlays (background transparent).
-CLASS_COLOURS = np.array([
-    [0, 0, 0],        # background
-    [255, 60, 40],    # cane
-    [40, 120, 255],   # cordon
-    [250, 220, 40],   # post
-    [60, 220, 90],    # leaf
-    [230, 60, 230],   # sign
-], np.uint8)
+from vinedata.palette import CLASS_COLOURS
 
 
 def _plt():
@@ -39,7 +30,8 @@ def _save(fig, path: Path) -> Path:
 
 
 def mask_overlay(image: np.ndarray, mask: np.ndarray, alpha: float = 0.55) -> np.ndarray:
-    """Class colours blended over an RGB image; unlabelled (255) pixels hatched grey."""
+    """Class colours blended over an RGB image (background left as it is); unlabelled (255)
+    pixels greyed."""
     out = image.astype(np.float32).copy()
     known = (mask != F.UNLABELLED) & (mask > 0) & (mask < len(F.CLASSES))
     col = CLASS_COLOURS[np.clip(mask, 0, len(F.CLASSES) - 1)].astype(np.float32)
@@ -103,7 +95,7 @@ def scan_figures(dataset: str | os.PathLike, scan_id: str, out_dir: str | os.Pat
     # Every input is checked before the folder is made: a refused run leaves nothing behind.
     if not 0 <= position < F.N_POSITIONS:
         raise VineError(f"--position must be in 0..{F.N_POSITIONS - 1}, got {position}")
-    vf = VineFile(dataset, kind="dataset")
+    vf = VineFile(dataset, kind=F.KIND_DATASET)
     s = vf.scan(scan_id)
     written: list[Path] = []
     pairs = s.pairs

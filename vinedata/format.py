@@ -22,6 +22,15 @@ Layout (DESIGN.md, "Dataset file"):
             depth/<pair>    float32 (7,H,W) z-depth in metres along the optical axis (inf = none)
             poses/<pair>    float64 (7,4,4) true camera-to-world
 
+Derived files (root attr kind, one of KINDS, plus dataset and dataset_sha256 of the file
+they came from) hold per scan:
+
+    masks           masks/<pair> uint8 (7,H,W); probabilities/<pair> float16 (7,C,H,W)
+    clouds          CLOUD_ARRAYS (points, classes, colors, provenance); poses/<pair> (7,4,4);
+                    attr info (JSON build report)
+    skeletons       <method>/{SKELETON_ARRAY_FIELDS}; attr params (JSON)
+    pruning-weight  the E_* arrays (block at the end of this module)
+
 Conventions: camera frames are OpenCV's (x right, y down, z forward); a pose maps camera
 coordinates of the *left* rectified camera to world metres; the right camera sits at
 +baseline_m along the left camera's x axis. Disparity d = fx * baseline_m / z.
@@ -59,7 +68,16 @@ A_CREATED_BY = "created_by"
 # Derived files record the dataset they came from.
 A_DATASET = "dataset"
 A_DATASET_SHA256 = "dataset_sha256"
-A_KIND = "kind"  # derived files: "masks", "clouds", "skeletons"
+A_KIND = "kind"  # one of KINDS; a dataset file may omit it
+
+# File kinds (the root `kind` attribute): `vinedata.validate` has one validator for each.
+KIND_DATASET = "dataset"
+KIND_MASKS = "masks"
+KIND_CLOUDS = "clouds"
+KIND_SKELETONS = "skeletons"
+KIND_PRUNING_WEIGHT = "pruning-weight"
+KINDS: tuple[str, ...] = (KIND_DATASET, KIND_MASKS, KIND_CLOUDS, KIND_SKELETONS,
+                          KIND_PRUNING_WEIGHT)
 
 # Scan attributes.
 A_PRUNING_WEIGHT = "pruning_weight_kg"
@@ -96,10 +114,19 @@ SKELETON_FIELDS = {
 # Derived files (masks, clouds, skeletons) per scan.
 MASKS = "masks"
 PROBABILITIES = "probabilities"
+MASK_DTYPE = np.uint8  # masks/<pair> (7, H, W) class ids, 255 = unknown
+PROBABILITY_DTYPE = np.float16  # probabilities/<pair> (7, C, H, W)
 POINTS = "points"
 POINT_CLASSES = "classes"
 COLORS = "colors"
 PROVENANCE = "provenance"
+# A clouds file's per-scan arrays: dtype and shape (None = the scan's point count N).
+CLOUD_ARRAYS = {
+    POINTS: (np.float32, (None, 3)),  # world metres
+    POINT_CLASSES: (np.uint8, (None,)),  # class ids, 255 = unknown
+    COLORS: (np.uint8, (None, 3)),
+    PROVENANCE: (np.int32, (None, 4)),  # pair index (into PAIRS), position, row, column
+}
 
 # lzf: lossless, built into h5py, and several times faster than gzip on flash images,
 # whose dark background compresses well either way.
@@ -214,7 +241,16 @@ def _json_default(o: Any) -> Any:
 
 # Derived-file paths (clouds and skeletons files), next to the dataset-file ones above.
 CLOUD_POSES = "poses"
+CLOUD_INFO = "info"  # scan attr of a clouds file: the build report (JSON)
 SKELETON_ARRAYS = ("nodes", "edges", "radius", "cluster")
+# dtype and shape of each, as in the skeleton file (None = N nodes or M edges)
+SKELETON_ARRAY_FIELDS = {
+    "nodes": (np.float64, (None, 3)),
+    "edges": (np.int64, (None, 2)),
+    "radius": (np.float64, (None,)),
+    "cluster": (np.int64, (None,)),
+}
+assert tuple(SKELETON_ARRAY_FIELDS) == SKELETON_ARRAYS
 
 
 def cloud_path(scan_id: str, name: str) -> str:
@@ -231,3 +267,25 @@ def skeleton_path(scan_id: str, method: str, name: str | None = None) -> str:
     """A skeletons file's group for one scan and method, or one of its SKELETON_ARRAYS."""
     base = f"{scan_path(scan_id)}/{method}"
     return base if name is None else f"{base}/{name}"
+
+
+# ---- pruning-weight export (`vine data export-pw`; written by skeleton.vigor.export) ----------
+# /scans/<id>/{cane_points, cordon_points} float32 (N, 3), points float32 (P, 3),
+# point_classes uint8 (P,) CANE or CORDON, features float64 (len(feature_names),),
+# optional skeleton/{SKELETON_ARRAYS}; root attrs clouds, skeletons, feature_names (JSON), n_points.
+E_CANE_POINTS = "cane_points"
+E_CORDON_POINTS = "cordon_points"
+E_POINTS = "points"
+E_POINT_CLASSES = "point_classes"
+E_FEATURES = "features"
+E_SKELETON = "skeleton"
+A_CLOUDS = "clouds"
+A_SKELETONS = "skeletons"
+A_FEATURE_NAMES = "feature_names"
+A_N_POINTS = "n_points"
+
+
+def export_path(scan_id: str, name: str) -> str:
+    """One array of one scan in a pruning-weight export file (`name` is one of the E_* names)."""
+    return f"{scan_path(scan_id)}/{name}"
+# ---- end of pruning-weight export -----------------------------------------------------------

@@ -51,17 +51,27 @@ def voxel_keys(points: np.ndarray, voxel_m: float, classes: np.ndarray | None = 
     Keys sort like the voxels' (i, j, k) indices, so `np.unique` over keys lists voxels in
     lexicographic order whatever the packing.
     """
-    p = np.asarray(points, np.float64).reshape(-1, 3)
-    if origin is not None:
-        p = p - np.asarray(origin, np.float64)
-    ijk = np.floor(p / voxel_m).astype(np.int64)
-    ijk -= ijk.min(axis=0) if len(ijk) else 0
-    span = ijk.max(axis=0) + 1 if len(ijk) else np.ones(3, np.int64)
+    p = np.asarray(points).reshape(-1, 3)
+    o = np.zeros(3) if origin is None else np.asarray(origin, np.float64).reshape(3)
+
+    def cell(x, d):
+        return np.floor((np.asarray(x, np.float64) - o[d]) / voxel_m).astype(np.int64)
+
+    # Rounding is monotonic, so the extreme coordinates give the extreme voxel indices, and
+    # the key is built a column at a time: a few arrays of N, not of 3N (10M-point clouds).
+    if len(p):
+        lo = np.array([cell(p[:, d].min(), d) for d in range(3)])
+        span = np.array([cell(p[:, d].max(), d) for d in range(3)]) - lo + 1
+    else:
+        lo, span = np.zeros(3, np.int64), np.ones(3, np.int64)
     bits = [int(np.ceil(np.log2(max(int(s), 2)))) for s in span]
     if sum(bits) + (8 if classes is not None else 0) > 63:
         raise VineError(f"cloud spans {span.tolist()} voxels of {voxel_m} m: too large to hash "
                         f"(bad poses or depths?)")
-    key = ijk[:, 0] << (bits[1] + bits[2]) | ijk[:, 1] << bits[2] | ijk[:, 2]
+    key = np.zeros(len(p), np.int64)
+    for d in range(3):
+        key <<= bits[d]
+        key |= cell(p[:, d], d) - lo[d]
     if classes is not None:
         key = key << 8 | np.asarray(classes, np.int64)
     return key

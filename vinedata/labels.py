@@ -79,13 +79,105 @@ def _ring(points: Iterable, where: str) -> np.ndarray:
     return arr
 
 
+def winding_numbers(ring: np.ndarray, shape: tuple[int, int]
+                    ) -> tuple[int, int, np.ndarray] | None:
+    """Winding number of a closed ring about each pixel centre of its bounding box (clipped
+    to the image): (row0, col0, int32 array), or None if the box misses the image.
+
+    Half-open in y and x, so a vertex or an edge through a pixel centre counts once.
+    """
+    h, w = shape
+    ring = np.asarray(ring, np.float64)
+    x0, y0 = ring[:, 0], ring[:, 1]
+    x1, y1 = np.concatenate([x0[1:], x0[:1]]), np.concatenate([y0[1:], y0[:1]])
+    live = y0 != y1
+    x0, y0, x1, y1 = x0[live], y0[live], x1[live], y1[live]
+    if not len(x0):
+        return None
+    r0 = max(0, int(np.ceil(min(y0.min(), y1.min()))))
+    r1 = min(h - 1, int(np.floor(max(y0.max(), y1.max()))))
+    c0 = max(0, int(np.ceil(min(x0.min(), x1.min()))))
+    c1 = min(w - 1, int(np.floor(max(x0.max(), x1.max()))))
+    if r0 > r1 or c0 > c1:
+        return None
+    ys = np.arange(r0, r1 + 1, dtype=np.float64)[:, None]
+    hit = (ys >= np.minimum(y0, y1)) & (ys < np.maximum(y0, y1))
+    rows, edges = np.nonzero(hit)
+    t = (ys[rows, 0] - y0[edges]) / (y1[edges] - y0[edges])
+    xc = x0[edges] + t * (x1[edges] - x0[edges])
+    # a crossing at x adds its direction to every pixel centre c >= x of its row
+    cols = np.clip(np.ceil(xc).astype(np.int64) - c0, 0, c1 - c0 + 1)
+    nr, nc = r1 - r0 + 1, c1 - c0 + 2
+    diff = np.bincount(rows * nc + cols, weights=np.where(y1[edges] > y0[edges], 1.0, -1.0),
+                       minlength=nr * nc).reshape(nr, nc)
+    return r0, c0, np.cumsum(diff, axis=1)[:, :-1].astype(np.int32)
+
+
+# Fixed-point coordinates keep sub-pixel vertices from snapping differently per ring.
+_SHIFT = 4
+
+
+def _outline(ring: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """The pixels a ring's outline passes through (OpenCV's 8-connected lines)."""
+    layer = np.zeros(shape, np.uint8)
+    cv2.polylines(layer, [np.round(ring * (1 << _SHIFT)).astype(np.int32)], True, 1, 1,
+                  cv2.LINE_8, _SHIFT)
+    return layer > 0
+
+
+def _nonzero(ring: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    out = np.zeros(shape, bool)
+    wn = winding_numbers(ring, shape)
+    if wn is not None:
+        r0, c0, wind = wn
+        out[r0:r0 + wind.shape[0], c0:c0 + wind.shape[1]] = wind != 0
+    return out
+
+
+def _fill_window(outer: np.ndarray, holes: list[np.ndarray], shape: tuple[int, int]
+                 ) -> tuple[tuple[slice, slice], np.ndarray] | None:
+    """fill_polygon's pixels within the window of the image its rings span (plus one
+    pixel), so that a small polygon on a large image costs its own size."""
+    pts = np.concatenate([outer, *holes])
+    h, w = shape
+    r0, r1 = max(0, int(np.floor(pts[:, 1].min())) - 1), min(h, int(np.ceil(pts[:, 1].max())) + 2)
+    c0, c1 = max(0, int(np.floor(pts[:, 0].min())) - 1), min(w, int(np.ceil(pts[:, 0].max())) + 2)
+    if r0 >= r1 or c0 >= c1:
+        return None
+    # whole-pixel shifts: the same fixed-point vertices, so the same pixels as on the image
+    off, win = np.array([c0, r0], np.float64), (r1 - r0, c1 - c0)
+    layer = _nonzero(outer - off, win) | _outline(outer - off, win)
+    for hole in holes:
+        ring = hole - off
+        layer &= ~(_nonzero(ring, win) & ~_outline(ring, win))
+    return (slice(r0, r1), slice(c0, c1)), layer
+
+
+def fill_polygon(points: Iterable, shape: tuple[int, int], holes: Iterable = (),
+                 where: str = "polygon") -> np.ndarray:
+    """The pixels of one polygon: the one fill rule of the project, (H, W) bool.
+
+    A pixel belongs to the polygon if its centre has a non-zero winding number about the
+    outline, or the outline passes through it; a hole removes its strict interior (the
+    pixels its own outline passes through stay: contours run on the object's pixels).
+    Non-zero winding, not even-odd, because annotators who cross their own outline mean
+    the whole enclosed area (the middle of a pentagram, both lobes of a bow-tie);
+    the outline pixels make a traced contour (mask_to_polygons) give its mask back
+    exactly. Points outside the image are clipped.
+    """
+    out = np.zeros(shape, bool)
+    filled = _fill_window(_ring(points, where),
+                          [_ring(h, f"{where} hole") for h in holes or []], shape)
+    if filled is not None:
+        out[filled[0]] = filled[1]
+    return out
+
+
 def rasterize_polygons(polygons: list[dict], shape: tuple[int, int],
                        fill: int = F.BACKGROUND, where: str = "polygons") -> np.ndarray:
-    """Class mask (H, W) uint8 from polygons, with the overlap priority of PAINT_ORDER.
-
-    Self-intersecting outlines are filled by the even-odd rule of OpenCV's scanline fill,
-    so each lobe of a bow-tie is filled; points outside the image are clipped. Pixels no
-    polygon covers get `fill` (background, or UNLABELLED for partial annotations).
+    """Class mask (H, W) uint8 from polygons (`fill_polygon` each), with the overlap
+    priority of PAINT_ORDER. Pixels no polygon covers get `fill` (background, or
+    UNLABELLED for partial annotations).
     """
     h, w = shape
     out = np.full((h, w), fill, np.uint8)
@@ -97,25 +189,15 @@ def rasterize_polygons(polygons: list[dict], shape: tuple[int, int],
             raise VineError(f"{where}[{k}]: unknown label {label!r}")
         ordered.append((rank[F.CLASS_ID[label]], k, p))
     ordered.sort(key=lambda t: (t[0], t[1]))
-    # Fixed-point coordinates keep sub-pixel vertices from snapping differently per ring.
-    shift = 4
-    scale = 1 << shift
     for _, k, p in ordered:
-        cid = F.CLASS_ID[p["label"]]
-        layer = np.zeros((h, w), np.uint8)
-        outer = _ring(p["points"], f"{where}[{k}]")
-        cv2.fillPoly(layer, [np.round(outer * scale).astype(np.int32)], 1, cv2.LINE_8, shift)
-        # fillPoly leaves out some boundary pixels of thin shapes; drawing the outline too
-        # makes a rasterised annotator outline cover the pixels it passes through.
-        cv2.polylines(layer, [np.round(outer * scale).astype(np.int32)], True, 1, 1,
-                      cv2.LINE_8, shift)
-        for hole in p.get("holes", []) or []:
-            ring = np.round(_ring(hole, f"{where}[{k}] hole") * scale).astype(np.int32)
-            hole_layer = np.zeros((h, w), np.uint8)
-            cv2.fillPoly(hole_layer, [ring], 1, cv2.LINE_8, shift)
-            # the hole's own outline pixels belong to the polygon (contours run on the
-            # object's pixels), so only the strict interior is removed
-            cv2.polylines(hole_layer, [ring], True, 0, 1, cv2.LINE_8, shift)
-            layer[hole_layer > 0] = 0
-        out[layer > 0] = cid
+        where_k = f"{where}[{k}]"
+        filled = _fill_window(_ring(p["points"], where_k),
+                              [_ring(r, f"{where_k} hole") for r in p.get("holes") or []],
+                              (h, w))
+        if filled is not None:
+            out[filled[0]][filled[1]] = F.CLASS_ID[p["label"]]
     return out
+
+
+__all__ = ["PAINT_ORDER", "mask_to_polygons", "winding_numbers", "fill_polygon",
+           "rasterize_polygons"]

@@ -186,8 +186,8 @@ class VineFile:
         if version != F.VERSION:
             raise FormatError(f"{self.path}: unsupported format version {version!r} "
                               f"(this code reads version {F.VERSION})")
-        if kind is not None and f.attrs.get(F.A_KIND, "dataset") != kind:
-            raise FormatError(f"{self.path}: is a {f.attrs.get(F.A_KIND, 'dataset')!r} file, "
+        if kind is not None and f.attrs.get(F.A_KIND, F.KIND_DATASET) != kind:
+            raise FormatError(f"{self.path}: is a {f.attrs.get(F.A_KIND, F.KIND_DATASET)!r} file, "
                               f"expected {kind!r}")
 
     @property

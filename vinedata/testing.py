@@ -86,4 +86,97 @@ def write_tiny_dataset(path: str | os.PathLike, n_scans: int = 2, overwrite: boo
     return str(path)
 
 
-__all__ = ["look_pose", "tiny_scan", "write_tiny_dataset"]
+
+
+# ---- vines with known feature values (vigor and pruning-weight export tests) ------------
+VOX = 0.02
+
+
+def cane_voxels_of(i: int) -> int:
+    """Scan i of the constructed files fills this many distinct 2 cm cane voxels."""
+    return 10 + 5 * i
+
+
+CORDON_VOXELS = 20
+
+
+def skeleton_len_of(i: int) -> float:
+    return 0.3 + 0.1 * i
+
+
+def voxel_points(n_vox: int, axis: int, rng, per: int = 3, origin=(0.0, 0.0, 1.0)):
+    """`per` points inside each of `n_vox` consecutive 2 cm voxels along `axis`."""
+    base = np.zeros((n_vox, 3))
+    base[:, axis] = np.arange(n_vox) * VOX
+    base += np.floor(np.asarray(origin) / VOX) * VOX
+    pts = base[:, None, :] + rng.uniform(0.002, VOX - 0.002, (n_vox, per, 3))
+    return pts.reshape(-1, 3)
+
+
+def write_vine_files(tmp_path, n: int = 8, masks: bool = True) -> dict:
+    """A tiny dataset (pruning weight 0.5 + 0.1 i), its clouds, skeletons and masks files.
+
+    Scan i: cane cloud in cane_voxels_of(i) voxels, cordon in CORDON_VOXELS, a few post
+    points that no feature may count; skeleton of length skeleton_len_of(i); predicted
+    masks = true classes with the cane stripe narrowed from 4 to 2 columns.
+    """
+    ds = write_tiny_dataset(tmp_path / "d.h5", n_scans=n)
+    rng = np.random.default_rng(0)
+    paths = {"dataset": ds, "clouds": str(tmp_path / "c.h5"), "skeletons": str(tmp_path / "s.h5"),
+             "masks": str(tmp_path / "m.h5")}
+    import h5py
+
+    from vinedata.clouds.file import write_scan_cloud
+
+    with h5py.File(paths["clouds"], "w") as c, h5py.File(paths["skeletons"], "w") as s:
+        for f, kind in ((c, "clouds"), (s, "skeletons")):
+            f.attrs[F.A_FORMAT], f.attrs[F.A_VERSION], f.attrs[F.A_KIND] = F.FORMAT, F.VERSION, kind
+        for i in range(n):
+            sid = f"scan{i:03d}"
+            cane = voxel_points(cane_voxels_of(i), 0, rng)
+            cordon = voxel_points(CORDON_VOXELS, 1, rng, origin=(0.0, 0.5, 1.6))
+            post = voxel_points(4, 2, rng, origin=(-0.5, 0.0, 0.0))
+            pts = np.concatenate([cane, cordon, post]).astype(np.float32)
+            cls = np.concatenate([np.full(len(cane), F.CANE), np.full(len(cordon), F.CORDON),
+                                  np.full(len(post), F.POST)]).astype(np.uint8)
+            # through the clouds writer, so the shared reader sees the full layout
+            n_pts = len(pts)
+            write_scan_cloud(c, sid, {"points": pts, "classes": cls,
+                                      "colors": np.zeros((n_pts, 3), np.uint8),
+                                      "provenance": np.zeros((n_pts, 4), np.int32),
+                                      "poses": {pair: np.tile(np.eye(4), (F.N_POSITIONS, 1, 1))
+                                                for pair in F.PAIRS}})
+            L = skeleton_len_of(i)
+            nodes = np.array([[0, 0, 1.0], [L / 2, 0, 1.0], [L / 2, 0, 1.0 + L / 2]])
+            s[F.skeleton_path(sid, "graph", "nodes")] = nodes
+            s[F.skeleton_path(sid, "graph", "edges")] = np.array([[0, 1], [1, 2]], np.int64)
+            s[F.skeleton_path(sid, "graph", "radius")] = np.full(2, 0.005)
+            s[F.skeleton_path(sid, "graph", "cluster")] = np.zeros(2, np.int64)
+    if masks:
+        from vinedata.masks import write_masks_file
+        from vinedata.store import VineFile
+
+        pred = {}
+        with VineFile(ds) as vf:
+            for scan in vf.scans():
+                for pair in scan.pairs:
+                    cls = scan.truth_classes(pair).copy()
+                    w = cls.shape[2]
+                    for col in (w // 2 - 2, w // 2 + 1):
+                        cls[:, :, col] = np.where(cls[:, :, col] == F.CANE, F.BACKGROUND,
+                                                  cls[:, :, col])
+                    pred.setdefault(scan.scan_id, {})[pair] = cls
+        write_masks_file(paths["masks"], ds, pred, params={"constructed": True})
+    return paths
+
+
+# tiny_scan: cane stripe 4 columns wide over rows 0..27 (the cordon covers the last 4 rows),
+# 7 positions x 2 pairs; fx = fy = 50 px, baseline 0.1 m, plane at 1 m.
+TRUE_CANE_PIXELS = 4 * 28 * 7 * 2
+PRED_CANE_PIXELS = 2 * 28 * 7 * 2
+PIXEL_FOOTPRINT_M2 = (1.0 / 50) ** 2
+
+
+__all__ = ["look_pose", "tiny_scan", "write_tiny_dataset", "VOX", "CORDON_VOXELS",
+           "TRUE_CANE_PIXELS", "PRED_CANE_PIXELS", "PIXEL_FOOTPRINT_M2", "cane_voxels_of",
+           "skeleton_len_of", "voxel_points", "write_vine_files"]

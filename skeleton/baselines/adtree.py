@@ -20,8 +20,11 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
-from skeleton.baselines.laplacian import clean_points, subsample
+from vinedata.geometry import clean_points
+
+from skeleton.baselines import subsample
 from skeleton.model import Skeleton
+from skeleton.skeletonizer import Skeletonizer
 
 __all__ = ["AdTreeSkeletonizer", "delaunay_graph", "shortest_path_tree", "subtree_lengths",
            "keep_main_skeleton", "merge_collapsed_edges", "centralize_points", "trunk_radius", "allometric_radii"]
@@ -208,7 +211,7 @@ def trunk_radius(points: np.ndarray, height_fraction: float) -> float:
     return float(max(ext.max() / 2.0, 1e-4))
 
 
-class AdTreeSkeletonizer:
+class AdTreeSkeletonizer(Skeletonizer):
     """AdTree-style skeleton (Du et al. 2019): Delaunay, shortest-path tree, allometric radii.
 
     Parameters (lengths in metres):
@@ -225,24 +228,25 @@ class AdTreeSkeletonizer:
         seed: for the random cap.
     """
 
+    method = "adtree"
+    positive = ("max_points",)
+
     def __init__(self, voxel_m: float = 0.01, max_points: int = 15000,
                  subtree_ratio: float = 0.019, cos_max_angle: float = 0.9,
                  exponent: float = 1.1, trunk_height_fraction: float = 0.02, seed: int = 0):
-        self.voxel_m = float(voxel_m)
-        self.max_points = int(max_points)
-        self.subtree_ratio = float(subtree_ratio)
-        self.cos_max_angle = float(cos_max_angle)
-        self.exponent = float(exponent)
-        self.trunk_height_fraction = float(trunk_height_fraction)
-        self.seed = int(seed)
-
-    def get_params(self) -> dict:
-        return dict(vars(self))
+        self.voxel_m = voxel_m
+        self.max_points = max_points
+        self.subtree_ratio = subtree_ratio
+        self.cos_max_angle = cos_max_angle
+        self.exponent = exponent
+        self.trunk_height_fraction = trunk_height_fraction
+        self.seed = seed
 
     def run(self, points) -> Skeleton:
         """Delaunay graph, shortest-path tree from the lowest point, simplify, allometric radii."""
-        params = {"method": "adtree", **self.get_params()}
-        p = clean_points(points)
+        self.check_params()
+        params = self.recorded_params()
+        p = np.asarray(clean_points(points), np.float64)
         p = subsample(p, self.voxel_m, self.max_points, self.seed)
         if len(p) < 5:
             return Skeleton.empty(params)

@@ -21,46 +21,19 @@ into one grid cell (contraction piles hundreds of points on top of each other).
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 from scipy.spatial import cKDTree
 
+from vinedata.geometry import clean_points
+
+from skeleton.baselines import subsample
 from skeleton.model import Skeleton
+from skeleton.skeletonizer import Skeletonizer
 
-__all__ = ["LaplacianSkeletonizer", "subsample", "laplacian_and_areas", "contract",
+__all__ = ["LaplacianSkeletonizer", "laplacian_and_areas", "contract",
            "merge_contracted", "two_nearest_links"]
-
-
-def clean_points(points) -> np.ndarray:
-    """(N, 3) float64 finite points; NaN/inf rows dropped with a warning."""
-    from vinedata.errors import VineError
-
-    p = np.asarray(points, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise VineError(f"point cloud must have shape (N, 3), got {p.shape}")
-    ok = np.isfinite(p).all(axis=1)
-    if not ok.all():
-        warnings.warn(f"dropped {int((~ok).sum())} points with NaN/inf coordinates")
-        p = p[ok]
-    return p
-
-
-def subsample(points: np.ndarray, voxel_m: float, max_points: int, seed: int = 0) -> np.ndarray:
-    """Voxel-grid centroids, then a random cap: contraction cost grows with the point count."""
-    if voxel_m > 0 and len(points):
-        keys = np.floor((points - points.min(0)) / voxel_m).astype(np.int64)
-        _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-        inv = inv.reshape(-1)
-        sums = np.zeros((len(counts), 3))
-        np.add.at(sums, inv, points)
-        points = sums / counts[:, None]
-    if len(points) > max_points:
-        rng = np.random.default_rng(seed)
-        points = points[np.sort(rng.choice(len(points), max_points, replace=False))]
-    return points
 
 
 def laplacian_and_areas(points: np.ndarray, n_neighbors: int) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -129,7 +102,7 @@ def two_nearest_links(points: np.ndarray, k: int, max_link_m: float) -> np.ndarr
     return np.unique(e, axis=0).astype(np.int64)
 
 
-class LaplacianSkeletonizer:
+class LaplacianSkeletonizer(Skeletonizer):
     """Laplacian contraction (Cao et al. 2010) evaluated as in the vine paper (§V-A).
 
     Parameters (lengths in metres):
@@ -157,6 +130,9 @@ class LaplacianSkeletonizer:
         seed: for the random cap.
     """
 
+    method = "laplacian"
+    positive = ("max_points", "n_neighbors", "n_links", "max_link_m", "radius_m")
+
     def __init__(self, voxel_m: float = 0.003, max_points: int = 6000, n_neighbors: int = 30,
                  initial_contraction: float = 1.0, contraction_gain: float = 3.0,
                  initial_attraction: float = 1.0, max_contraction: float = 8.0,
@@ -164,30 +140,29 @@ class LaplacianSkeletonizer:
                  max_iterations: int = 20, merge_m: float = 0.01, n_links: int = 2,
                  max_link_m: float = 0.05, radius_m: float = 0.005,
                  recompute_laplacian: bool = True, seed: int = 0):
-        self.voxel_m = float(voxel_m)
-        self.max_points = int(max_points)
-        self.n_neighbors = int(n_neighbors)
-        self.initial_contraction = float(initial_contraction)
-        self.contraction_gain = float(contraction_gain)
-        self.initial_attraction = float(initial_attraction)
-        self.max_contraction = float(max_contraction)
-        self.max_attraction = float(max_attraction)
-        self.termination_ratio = float(termination_ratio)
-        self.max_iterations = int(max_iterations)
-        self.merge_m = float(merge_m)
-        self.n_links = int(n_links)
-        self.max_link_m = float(max_link_m)
-        self.radius_m = float(radius_m)
-        self.recompute_laplacian = bool(recompute_laplacian)
-        self.seed = int(seed)
-
-    def get_params(self) -> dict:
-        return dict(vars(self))
+        self.voxel_m = voxel_m
+        self.max_points = max_points
+        self.n_neighbors = n_neighbors
+        self.initial_contraction = initial_contraction
+        self.contraction_gain = contraction_gain
+        self.initial_attraction = initial_attraction
+        self.max_contraction = max_contraction
+        self.max_attraction = max_attraction
+        self.termination_ratio = termination_ratio
+        self.max_iterations = max_iterations
+        self.merge_m = merge_m
+        self.n_links = n_links
+        self.max_link_m = max_link_m
+        self.radius_m = radius_m
+        self.recompute_laplacian = recompute_laplacian
+        self.seed = seed
 
     def run(self, points) -> Skeleton:
         """Contract the cloud, link contracted points to their two nearest, fixed radius."""
-        params = {"method": "laplacian", **self.get_params()}
-        p = clean_points(points)
+        self.check_params()
+        params = self.recorded_params()
+        # float64 throughout: the contraction's solves need it, whatever the cloud's dtype
+        p = np.asarray(clean_points(points), np.float64)
         p = subsample(p, self.voxel_m, self.max_points, self.seed)
         # The Laplacian needs a few neighbours per point; tinier clouds have no skeleton.
         if len(p) < 8:

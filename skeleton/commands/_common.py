@@ -45,30 +45,17 @@ def method_params(args: argparse.Namespace) -> dict:
 
 
 def make_method(name: str, params: dict):
-    """The method instance, with unknown parameter names reported in one line."""
-    import dataclasses
-    import inspect
+    """The method instance; an unknown name or parameter is one VineError line."""
+    from skeleton.methods import get_method
 
-    from vinedata.errors import VineError
-
-    from skeleton.methods import METHODS, get_method
-
-    try:
-        return get_method(name, **params)
-    except TypeError as e:
-        module, cls = METHODS[name].split(":")
-        import importlib
-
-        klass = getattr(importlib.import_module(module), cls)
-        names = ([f.name for f in dataclasses.fields(klass)] if dataclasses.is_dataclass(klass)
-                 else [n for n in inspect.signature(klass).parameters if n != "self"])
-        raise VineError(f"method {name}: bad parameter ({e}); parameters are: "
-                        f"{', '.join(names)}") from None
+    return get_method(name, **params)
 
 
 def group_name(method: str, params: dict) -> str:
-    """The name a skeleton is stored under: the method, or graph-nocycles for that variant."""
-    return "graph-nocycles" if method == "graph" and params.get("close_cycles") is False else method
+    """The name a skeleton is stored under: the registry's name for the method and params."""
+    from skeleton.methods import method_name
+
+    return method_name(method, params)
 
 
 @contextmanager

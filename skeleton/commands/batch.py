@@ -57,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
     from vinedata import format as F
     from vinedata.atomic import check_writable, sha256_file
     from vinedata.progress import progress
-    from vinedata.clouds.fusion import cloud_scan_ids, select_scans
+    from vinedata.clouds.file import cloud_scan_ids
+    from vinedata.scans import select_scans
     from vinedata.errors import VineError
     from vinedata.store import atomic_h5, open_h5, write_root_attrs
 

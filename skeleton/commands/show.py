@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     cloud = None
     if args.cloud:
         if _is_h5(args.cloud):
-            from vinedata.clouds.fusion import cloud_scan_ids
+            from vinedata.clouds.file import cloud_scan_ids
 
             scan = scan or next(iter(cloud_scan_ids(args.cloud)), None)
             if scan is None:

@@ -6,8 +6,8 @@ reprojection IoU (`skeleton.evaluate.reproject`), and, where the dataset holds a
 score it against the truth (`skeleton.evaluate.truth`). Results are one row per scan and
 method, means per method, a Fig. 7-style figure and Fig. 6-style overlay pictures.
 
-Method names: the registry's (`graph`, `laplacian`, `adtree`), `graph-nocycles` (the
-graph method without MST cycle closure) and `truth` (the dataset's true skeleton rendered
+Method names: the registry's (`skeleton.methods`: `graph`, `graph-nocycles` — the graph
+method without MST cycle closure —, `laplacian`, `adtree`) and `truth` (the dataset's true skeleton rendered
 the same way: the ceiling the masks allow).
 """
 
@@ -27,21 +27,15 @@ import numpy as np
 from vinedata import format as F
 from vinedata.atomic import atomic_path
 from vinedata.errors import VineError
+from vinedata.scans import select_scans
 
 from skeleton.evaluate.truth import ground_truth_metrics, truth_to_skeleton
+from skeleton.methods import METHODS, get_method
 from skeleton.model import Skeleton
 from skeleton.evaluate.reproject import DEFAULT_MASK_CLASSES, overlay, render_skeleton, reprojection_iou, scan_views
 
-__all__ = ["METHOD_VARIANTS", "make_method", "parse_methods", "parse_scan_range",
-           "evaluate", "summarize", "format_table", "plot_comparison", "Evaluation"]
+__all__ = ["parse_methods", "evaluate", "summarize", "format_table", "plot_comparison", "Evaluation"]
 
-# name -> (registry method, parameters)
-METHOD_VARIANTS: dict[str, tuple[str, dict]] = {
-    "graph": ("graph", {}),
-    "graph-nocycles": ("graph", {"close_cycles": False}),
-    "laplacian": ("laplacian", {}),
-    "adtree": ("adtree", {}),
-}
 TRUTH = "truth"
 DEFAULT_METHODS = ("graph", "graph-nocycles", "laplacian", "adtree")
 
@@ -52,38 +46,9 @@ def parse_methods(text: str | Sequence[str]) -> list[str]:
     if not names:
         raise VineError("no methods given (e.g. --methods graph,laplacian,adtree)")
     for m in names:
-        if m not in METHOD_VARIANTS and m != TRUTH:
-            raise VineError(f"unknown method {m!r}; choose from "
-                            f"{', '.join([*METHOD_VARIANTS, TRUTH])}")
+        if m not in METHODS and m != TRUTH:
+            raise VineError(f"unknown method {m!r}; choose from {', '.join([*METHODS, TRUTH])}")
     return list(dict.fromkeys(names))
-
-
-def make_method(name: str, **params):
-    """A skeletonizer for a method name (variants included); `truth` has none."""
-    from skeleton.methods import get_method
-
-    base, fixed = METHOD_VARIANTS[name]
-    return get_method(base, **{**fixed, **params})
-
-
-def parse_scan_range(text: str | None, scan_ids: list[str]) -> list[str]:
-    """'A:B' (indices into the sorted scan ids, Python slice rules) or a comma list of ids."""
-    if not text:
-        return scan_ids
-    if ":" in text:
-        try:
-            a, b = (int(x) if x.strip() else None for x in text.split(":", 1))
-        except ValueError:
-            raise VineError(f"--scans {text!r}: expected A:B with integer indices") from None
-        chosen = scan_ids[slice(a, b)]
-    else:
-        chosen = [s.strip() for s in text.split(",") if s.strip()]
-        missing = [s for s in chosen if s not in scan_ids]
-        if missing:
-            raise VineError(f"--scans: no scan {missing[0]!r} in the clouds file")
-    if not chosen:
-        raise VineError(f"--scans {text!r} selects no scans (there are {len(scan_ids)})")
-    return chosen
 
 
 @dataclass
@@ -121,14 +86,14 @@ def evaluate(dataset_path, clouds_path, methods: Sequence[str] = DEFAULT_METHODS
     scan are read instead of run again (their seconds are then NaN).
     """
     from vinedata.progress import progress
-    from vinedata.clouds.fusion import check_clouds_of, cloud_scan_ids, load_scan_cloud
+    from vinedata.clouds.file import check_clouds_of, cloud_scan_ids, load_scan_cloud
     from vinedata.store import VineFile
 
     methods = parse_methods(methods)
     if poses not in POSE_SOURCES:
         raise VineError(f"poses must be one of {', '.join(POSE_SOURCES)}, got {poses!r}")
     method_params = method_params or {}
-    runners = {m: make_method(m, **method_params.get(m, {})) for m in methods if m != TRUTH}
+    runners = {m: get_method(m, **method_params.get(m, {})) for m in methods if m != TRUTH}
     stored: dict[str, list[str]] = {}
     if skeletons_path is not None:
         from skeleton.io import skeleton_methods
@@ -137,7 +102,7 @@ def evaluate(dataset_path, clouds_path, methods: Sequence[str] = DEFAULT_METHODS
     ds = VineFile(dataset_path, kind="dataset")
     cloud_ids = cloud_scan_ids(clouds_path)
     check_clouds_of(clouds_path, dataset_path)  # scores against the wrong scans otherwise
-    chosen = parse_scan_range(scans, cloud_ids)
+    chosen = select_scans(cloud_ids, scans, where=str(clouds_path))
     missing = [s for s in chosen if s not in ds.scan_ids]
     if missing:
         raise VineError(f"{clouds_path}: scan {missing[0]!r} is not in {dataset_path}")
@@ -199,7 +164,7 @@ def evaluate(dataset_path, clouds_path, methods: Sequence[str] = DEFAULT_METHODS
               "masks": None if masks_path is None else str(masks_path),
               "mask_classes": [F.CLASSES[c] for c in mask_classes], "scans": chosen,
               "poses": poses, "skeletons": None if skeletons_path is None else str(skeletons_path),
-              "method_params": {m: getattr(r, "get_params", lambda: {})() for m, r in runners.items()}}
+              "method_params": {m: r.get_params() for m, r in runners.items()}}
     return Evaluation(rows=rows, images=images, summary=summarize(rows, methods),
                       methods=methods, params=params, overlays=overlays)
 

@@ -12,20 +12,46 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from vinedata.geometry import sample_segments
+
 from skeleton.model import Skeleton
+
+
+def f1_score(precision: float, recall: float) -> float:
+    """The harmonic mean of precision and recall (0 when both are 0)."""
+    return 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+
+
+def match_samples(pred_pts, truth_pts, tol_m, recall_mask=None):
+    """Precision and recall of samples within a tolerance (metres, scalar or per true sample).
+
+    Returns (precision, recall, nearest, matched): each predicted sample's nearest true
+    sample and whether it lies within that sample's tolerance. Recall is over the true
+    samples in `recall_mask` (all by default; NaN when it selects none).
+    """
+    pred_pts, truth_pts = np.asarray(pred_pts, float), np.asarray(truth_pts, float)
+    if recall_mask is None:
+        recall_mask = np.ones(len(truth_pts), bool)
+    if len(pred_pts) == 0 or len(truth_pts) == 0:
+        return 0.0, 0.0, np.zeros(len(pred_pts), np.int64), np.zeros(len(pred_pts), bool)
+    tol = np.broadcast_to(np.asarray(tol_m, float), (len(truth_pts),))
+    d_pt, nearest = cKDTree(truth_pts).query(pred_pts, k=1)
+    matched = d_pt <= tol[nearest]
+    target = truth_pts[recall_mask]
+    if len(target) == 0:
+        return float(matched.mean()), float("nan"), nearest, matched
+    d_tp, _ = cKDTree(pred_pts).query(target, k=1)
+    return float(matched.mean()), float(np.mean(d_tp <= tol[recall_mask])), nearest, matched
 
 
 def sample_skeleton(sk: Skeleton, step_m: float = 0.002) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Points every `step_m` along each segment, with their edge's radius and cluster."""
     if len(sk.edges) == 0:
         return np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64)
-    a, b = sk.nodes[sk.edges[:, 0]], sk.nodes[sk.edges[:, 1]]
-    L = np.linalg.norm(b - a, axis=1)
-    n = np.maximum(1, np.ceil(L / step_m).astype(np.int64))
-    sid = np.repeat(np.arange(len(L)), n)
-    # midpoints of n equal pieces: each sample stands for step_m of length
-    t = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n) + 0.5) / n[sid]
-    return a[sid] + t[:, None] * (b - a)[sid], sk.radius[sid], sk.cluster[sid]
+    # midpoints of equal pieces: each sample stands for the same length of skeleton
+    pts, sid = sample_segments(sk.nodes[sk.edges[:, 0]], sk.nodes[sk.edges[:, 1]], step_m,
+                               midpoints=True)
+    return pts, sk.radius[sid], sk.cluster[sid]
 
 
 def observed(truth: Skeleton, points: np.ndarray, margin_m: float = 0.01,
@@ -52,17 +78,13 @@ def compare(pred: Skeleton, truth: Skeleton, tol_m: float = 0.01, step_m: float 
         out.update(precision=0.0, recall=0.0, f1=0.0, median_radius_error_m=float("nan"),
                    mean_radius_error_m=float("nan"), median_center_error_m=float("nan"))
         return out
-    d_p, j = cKDTree(ts).query(ps, distance_upper_bound=tol_m)
-    matched = np.isfinite(d_p)
-    d_t, _ = cKDTree(ps).query(ts, distance_upper_bound=tol_m)
-    precision = float(matched.mean())
-    recall = float(np.isfinite(d_t).mean())
-    f1 = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+    precision, recall, j, matched = match_samples(ps, ts, tol_m)
     rerr = np.abs(pr[matched] - tr[j[matched]])
-    out.update(precision=precision, recall=recall, f1=f1,
+    centre = np.linalg.norm(ps[matched] - ts[j[matched]], axis=1)
+    out.update(precision=precision, recall=recall, f1=f1_score(precision, recall),
                median_radius_error_m=float(np.median(rerr)) if len(rerr) else float("nan"),
                mean_radius_error_m=float(np.mean(rerr)) if len(rerr) else float("nan"),
-               median_center_error_m=float(np.median(d_p[matched])) if matched.any() else float("nan"))
+               median_center_error_m=float(np.median(centre)) if len(centre) else float("nan"))
     return out
 
 
@@ -72,3 +94,6 @@ def cycle_rank(sk: Skeleton) -> int:
         return 0
     used = len(np.unique(sk.edges))
     return int(len(sk.edges) - used + sk.n_clusters)
+
+
+__all__ = ["f1_score", "match_samples", "sample_skeleton", "observed", "compare", "cycle_rank"]

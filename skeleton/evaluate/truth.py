@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from skeleton.evaluate.samples import compare, f1_score, match_samples, observed, sample_skeleton
 from skeleton.model import Skeleton
 
 __all__ = ["truth_to_skeleton", "precision_recall", "radius_relative_curve",
@@ -40,25 +41,10 @@ def truth_to_skeleton(truth: dict[str, np.ndarray]) -> Skeleton:
                                {"method": "truth"})
 
 
-def _f1(p: float, r: float) -> float:
-    return 2 * p * r / (p + r) if p + r > 0 else 0.0
-
-
 def precision_recall(pred_pts, truth_pts, tol_m, recall_mask=None) -> tuple[float, float, float]:
     """Precision, recall, F1 of samples within a tolerance (metres, scalar or per true sample)."""
-    if recall_mask is None:
-        recall_mask = np.ones(len(truth_pts), bool)
-    if len(pred_pts) == 0 or len(truth_pts) == 0:
-        return 0.0, 0.0, 0.0
-    tol = np.broadcast_to(np.asarray(tol_m, float), (len(truth_pts),))
-    d_pt, i_pt = cKDTree(truth_pts).query(pred_pts, k=1)
-    precision = float(np.mean(d_pt <= tol[i_pt]))
-    target = truth_pts[recall_mask]
-    if len(target) == 0:
-        return precision, float("nan"), float("nan")
-    d_tp, _ = cKDTree(pred_pts).query(target, k=1)
-    recall = float(np.mean(d_tp <= tol[recall_mask]))
-    return precision, recall, _f1(precision, recall)
+    precision, recall, _, _ = match_samples(pred_pts, truth_pts, tol_m, recall_mask)
+    return precision, recall, f1_score(precision, recall) if np.isfinite(recall) else float("nan")
 
 
 def radius_relative_curve(pred_pts, truth_pts, truth_r, recall_mask=None,
@@ -113,8 +99,6 @@ def radius_bias_by_class(pred: Skeleton, truth: Skeleton, edge_class: np.ndarray
     The largest radius nearby is what the rendered model shows there, so a thick cylinder
     laid over the wood counts even when hair-thin filaments run beside it.
     """
-    from skeleton.evaluate.samples import sample_skeleton
-
     if len(pred.edges) == 0 or len(truth.edges) == 0:
         return {}
     labelled = Skeleton(truth.nodes, truth.edges, truth.radius,
@@ -157,12 +141,10 @@ def ground_truth_metrics(pred: Skeleton, truth: Skeleton, cloud: np.ndarray | No
                          edge_class: np.ndarray | None = None) -> GTMetrics:
     """All ground-truth metrics of one predicted skeleton against the observable truth.
 
-    Precision/recall/F1 within `tol_m` and the median radius error are engineer E's
+    Precision/recall/F1 within `tol_m` and the median radius error are
     `skeleton.evaluate.samples.compare` (the same numbers the graph method's tests assert), on the
     truth restricted by `skeleton.evaluate.samples.observed` to edges the cloud shows.
     """
-    from skeleton.evaluate.samples import compare, observed, sample_skeleton
-
     seen = observed(truth, cloud, margin_m=support_m) if cloud is not None else truth
     base = compare(pred, seen, tol_m=tol_m, step_m=step_m)
     pp = sample_skeleton(pred, step_m)[0]

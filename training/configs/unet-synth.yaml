@@ -1,8 +1,8 @@
-# The shipped checkpoint checkpoints/unet-synth.ckpt was trained with exactly this (CPU, ~25 min
-# on a shared 2-core machine):
+# The shipped checkpoint training/checkpoints/unet-synth.ckpt (--ckpt_path unet-synth) was
+# trained with exactly this (CPU, ~25 min on a shared 2-core machine):
 #   vine data synth small24.h5 --scans 24 --seed 5 --preset small
-#   vine train fit --config training/configs/unet-synth.yaml --data.path small24.h5
-#   python -m training.export runs/unet-synth/version_0/checkpoints/best-013.ckpt checkpoints/unet-synth.ckpt
+#   vine train fit --config unet-synth --data.path small24.h5
+#   python -m training.export runs/unet-synth/version_0/checkpoints/best-013.ckpt training/checkpoints/unet-synth.ckpt
 seed_everything: 0
 trainer:
   accelerator: cpu

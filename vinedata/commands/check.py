@@ -1,4 +1,4 @@
-"""`vine data check FILE.h5`: full validation, one problem per line."""
+"""`vine data check FILE.h5`: full validation of any vinedata file, one problem per line."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ import sys
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", help="dataset file (.h5)")
+    p.add_argument("file", help="vinedata file (.h5): dataset, masks, clouds, skeletons or "
+                                "pruning-weight export (validated by its root kind attribute)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -52,9 +52,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from vinedata.clouds.fusion import build_clouds, cloud_scan_ids, export_ply, load_scan_cloud, preview_png
+    from vinedata.clouds.export import export_ply, preview_png
+    from vinedata.clouds.file import cloud_scan_ids, load_scan_cloud
+    from vinedata.clouds.fusion import build_clouds
     from vinedata.errors import VineError
+    from vinedata.parallel import install_interrupt_handlers
 
+    install_interrupt_handlers()
     for d in (args.ply_dir, args.preview):
         # figure and PLY folders are created, like `vine data show --out`; a missing parent
         # is still an error (a typo should not silently build a tree elsewhere)

@@ -25,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vinedata.release.raw import export_raw
+    from vinedata.release.export import export_raw
     from vinedata.commands.convert import parse_pair_cameras
 
     out = export_raw(args.dataset, args.outdir, naming=args.naming, labels=args.labels,

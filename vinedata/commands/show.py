@@ -16,13 +16,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from vinedata import format as F
     from vinedata.errors import VineError
     from vinedata.figures import scan_figures
     from vinedata.store import VineFile
 
     scan = args.scan
     if scan is None:
-        ids = VineFile(args.file, kind="dataset").scan_ids
+        ids = VineFile(args.file, kind=F.KIND_DATASET).scan_ids
         if not ids:
             raise VineError(f"{args.file}: no scans")
         scan = ids[0]

@@ -25,7 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import time
 
-    from vinedata.synth import install_interrupt_handlers, synthesize
+    from vinedata.parallel import install_interrupt_handlers
+    from vinedata.synth import synthesize
 
     install_interrupt_handlers()
 

@@ -1,11 +1,14 @@
-"""Annotations of the real release, read into class masks (and written, for export-raw).
+"""Annotations of the real release, read into class masks (export-raw writes them:
+`annotation_docs`).
 
 Three forms are read (issue 3): CVAT's COCO export (polygons; RLE masks too), labelme
 JSON (one file per image, `shapes` with `label`, `shape_type`, `points`), and colour-mask
 PNGs with a colour table of lines like `147 203 131 Leaf`. Label names map flexibly to
 the class table (vine = cane, trunk = cordon, case-insensitive, overridable). Where
 shapes overlap the release's rule holds: cane over everything, leaf over cordon and post
-(`labels.PAINT_ORDER`, applied by `labels.rasterize_polygons`).
+(`labels.PAINT_ORDER`, applied by `labels.rasterize_polygons`), and a polygon covers the
+pixels of `labels.fill_polygon` (non-zero winding: an outline that crosses itself encloses
+all it goes round).
 
 Images are matched by file name (`raw.parse_image_name`): a flat name
 `2021-12-01-15-50-59_cam3_6.png` or a nested path `.../<scan>/stage1_extraction/000/
@@ -24,21 +27,11 @@ import cv2
 import numpy as np
 
 from vinedata import format as F
-from vinedata.labels import PAINT_ORDER, rasterize_polygons
+from vinedata.labels import PAINT_ORDER, mask_to_polygons, rasterize_polygons
+from vinedata.release.raw import Problem, parse_image_name
+from vinedata.release.rle import decode_rle
 
 ImageKey = tuple[str, int, int]  # (scan id, raw camera number, slider position)
-
-
-@dataclass
-class Problem:
-    """One problem found in the raw data, reported with the file it concerns."""
-
-    path: str
-    message: str
-    fatal: bool = False  # the scan cannot be converted
-
-    def __str__(self) -> str:
-        return f"{self.path}: {self.message}"
 
 
 # Names seen in vineyard annotation tools, lower-cased with separators removed.
@@ -52,15 +45,6 @@ LABEL_ALIASES: dict[str, int] = {
     "unlabelled": F.UNLABELLED, "unlabeled": F.UNLABELLED, "ignore": F.UNLABELLED,
     "void": F.UNLABELLED,
 }
-
-# The names and colours export-raw writes: the release's own names (vine, trunk), so the
-# round trip exercises the name mapping; Leaf's colour is the one the release documents.
-RELEASE_NAMES = {F.BACKGROUND: "Background", F.CANE: "Vine", F.CORDON: "Trunk",
-                 F.POST: "Post", F.LEAF: "Leaf", F.SIGN: "Sign", F.UNLABELLED: "Unlabelled"}
-RELEASE_COLOURS = {F.BACKGROUND: (0, 0, 0), F.CANE: (230, 25, 75), F.CORDON: (128, 64, 0),
-                   F.POST: (70, 130, 180), F.LEAF: (147, 203, 131), F.SIGN: (255, 225, 25),
-                   F.UNLABELLED: (255, 255, 255)}
-
 
 def _norm(name: str) -> str:
     return re.sub(r"[^a-z0-9]", "", str(name).lower())
@@ -96,79 +80,12 @@ class ImageLabels:
 # ---------------------------------------------------------------------------- polygons
 
 
-def winding_numbers(ring: np.ndarray, shape: tuple[int, int]
-                    ) -> tuple[int, int, np.ndarray] | None:
-    """Winding number of a closed ring about each pixel centre of its bounding box (clipped
-    to the image): (row0, col0, int32 array), or None if the box misses the image.
-
-    Half-open in y and x, so a vertex or an edge through a pixel centre counts once.
-    """
-    h, w = shape
-    x0, y0 = ring[:, 0], ring[:, 1]
-    x1, y1 = np.concatenate([x0[1:], x0[:1]]), np.concatenate([y0[1:], y0[:1]])
-    live = y0 != y1
-    x0, y0, x1, y1 = x0[live], y0[live], x1[live], y1[live]
-    if not len(x0):
-        return None
-    r0 = max(0, int(np.ceil(min(y0.min(), y1.min()))))
-    r1 = min(h - 1, int(np.floor(max(y0.max(), y1.max()))))
-    c0 = max(0, int(np.ceil(min(x0.min(), x1.min()))))
-    c1 = min(w - 1, int(np.floor(max(x0.max(), x1.max()))))
-    if r0 > r1 or c0 > c1:
-        return None
-    ys = np.arange(r0, r1 + 1, dtype=np.float64)[:, None]
-    hit = (ys >= np.minimum(y0, y1)) & (ys < np.maximum(y0, y1))
-    rows, edges = np.nonzero(hit)
-    t = (ys[rows, 0] - y0[edges]) / (y1[edges] - y0[edges])
-    xc = x0[edges] + t * (x1[edges] - x0[edges])
-    # a crossing at x adds its direction to every pixel centre c >= x of its row
-    cols = np.clip(np.ceil(xc).astype(np.int64) - c0, 0, c1 - c0 + 1)
-    nr, nc = r1 - r0 + 1, c1 - c0 + 2
-    diff = np.bincount(rows * nc + cols, weights=np.where(y1[edges] > y0[edges], 1.0, -1.0),
-                       minlength=nr * nc).reshape(nr, nc)
-    return r0, c0, np.cumsum(diff, axis=1)[:, :-1].astype(np.int32)
-
-
-def fill_nonzero(ring: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Pixels whose centre has non-zero winding number about a (self-intersecting) ring.
-
-    Annotators who cross their own outline mean the whole enclosed area; OpenCV's even-odd
-    fill would leave doubly wound parts (the middle of a pentagram) empty.
-    """
-    out = np.zeros(shape, bool)
-    wn = winding_numbers(np.asarray(ring, np.float64), shape)
-    if wn is not None:
-        r0, c0, wind = wn
-        out[r0:r0 + wind.shape[0], c0:c0 + wind.shape[1]] = wind != 0
-    return out
-
-
-def _outline_polygons(mask: np.ndarray, label: str) -> list[dict]:
-    """Pixel-exact outlines (with holes) of a mask, which rasterize_polygons reproduces."""
-    contours, hier = cv2.findContours(mask.astype(np.uint8), cv2.RETR_CCOMP,
-                                      cv2.CHAIN_APPROX_NONE)
-    polys: list[dict] = []
-    if hier is None:
-        return polys
-    hier = hier[0]
-    for i, c in enumerate(contours):
-        if hier[i][3] != -1:
-            continue
-        pts = c[:, 0, :].tolist()
-        while len(pts) < 3:
-            pts.append(pts[-1])
-        holes, j = [], hier[i][2]
-        while j != -1:
-            if len(contours[j]) >= 3:
-                holes.append(contours[j][:, 0, :].tolist())
-            j = hier[j][0]
-        polys.append({"label": label, "points": pts, "holes": holes, "instance": 0})
-    return polys
-
-
 def clean_polygon(poly: dict, shape: tuple[int, int], where: str) -> tuple[list[dict], list[Problem]]:
-    """Validate one polygon against the image: drop it if degenerate or wholly outside,
-    and turn a self-intersecting outline into the outlines of its non-zero fill."""
+    """Validate one polygon against the image: drop it if degenerate or wholly outside.
+
+    A polygon partly outside is kept (the rasteriser clips it), and one whose outline
+    crosses itself is kept as drawn: `labels.fill_polygon` fills all it encloses.
+    """
     h, w = shape
     try:
         ring = np.asarray(poly["points"], np.float64)
@@ -181,26 +98,7 @@ def clean_polygon(poly: dict, shape: tuple[int, int], where: str) -> tuple[list[
             or ring[:, 1].max() < -0.5 or ring[:, 1].min() > h - 0.5):
         return [], [Problem(where, f"polygon {poly.get('label')!r} lies outside the "
                                    f"{w}x{h} image; skipped")]
-    wn = winding_numbers(ring, shape)
-    if wn is None or not ((wn[2] != 0) & (wn[2] % 2 == 0)).any():
-        # even-odd (the rasteriser's rule) and non-zero winding agree; partial overlap
-        # with the image is clipped by the rasteriser
-        return [poly], []
-    m = fill_nonzero(ring, shape)
-    scale = 16
-    layer = np.zeros(shape, np.uint8)
-    cv2.polylines(layer, [np.round(ring * scale).astype(np.int32)], True, 1, 1, cv2.LINE_8, 4)
-    m |= layer > 0
-    for hole in poly.get("holes") or []:  # as rasterize_polygons cuts them: strict interior
-        ring_h = np.round(np.asarray(hole, np.float64) * scale).astype(np.int32)
-        hl = np.zeros(shape, np.uint8)
-        cv2.fillPoly(hl, [ring_h], 1, cv2.LINE_8, 4)
-        cv2.polylines(hl, [ring_h], True, 0, 1, cv2.LINE_8, 4)
-        m &= hl == 0
-    out = _outline_polygons(m, poly["label"])
-    for p in out:
-        p["instance"] = poly.get("instance", 0)
-    return out, []
+    return [poly], []
 
 
 def rasterize_image(ann: ImageLabels, shape: tuple[int, int]
@@ -237,7 +135,7 @@ def rasterize_image(ann: ImageLabels, shape: tuple[int, int]
                 out[m] = cid
     for lcid, m in ann.layers:  # RLE masks are stored as outlines, like polygons
         if m.shape == tuple(shape):
-            cleaned += _outline_polygons(m, F.CLASSES[lcid])
+            cleaned += mask_to_polygons(np.where(m, lcid, 0).astype(np.uint8))
     return out, cleaned, problems
 
 
@@ -271,8 +169,6 @@ def _add(index: dict, key: ImageKey, ann: ImageLabels, problems: list[Problem]) 
 
 def read_coco(path: Path, labels: LabelMap, index: dict, problems: list[Problem]) -> None:
     """CVAT's COCO export: polygons (flat [x1, y1, x2, y2, ...] lists) or RLE masks."""
-    from vinedata.release.raw import parse_image_name
-
     doc = json.loads(path.read_text())
     cats = {}
     for c in doc.get("categories", []):
@@ -324,8 +220,6 @@ def read_coco(path: Path, labels: LabelMap, index: dict, problems: list[Problem]
 def read_labelme(path: Path, labels: LabelMap, index: dict, problems: list[Problem],
                  doc: dict | None = None) -> None:
     """One labelme JSON; shapes flagged `hole` cut holes in the shape of their group_id."""
-    from vinedata.release.raw import parse_image_name
-
     doc = doc if doc is not None else json.loads(path.read_text())
     key = parse_image_name(str(doc.get("imagePath") or "")) or parse_image_name(path.stem + ".png")
     if key is None:
@@ -430,8 +324,6 @@ def load_annotations(sources: list[str | os.PathLike], labels: LabelMap
     A .json is COCO if it has `images` and `annotations`, labelme if it has `shapes`
     (other JSON is ignored); a .txt is a colour table for the .png masks in its folder tree.
     """
-    from vinedata.release.raw import parse_image_name
-
     index: dict[ImageKey, ImageLabels] = {}
     problems: list[Problem] = []
     files: list[Path] = []
@@ -468,111 +360,3 @@ def load_annotations(sources: list[str | os.PathLike], labels: LabelMap
                 continue
             _add(index, key, ColourImageLabels(str(png), table), problems)
     return index, problems
-
-
-# ---------------------------------------------------------------------------- RLE
-
-
-def decode_rle(seg: dict) -> np.ndarray:
-    """COCO RLE (uncompressed `counts` list or compressed string) to a bool (H, W) mask."""
-    h, w = (int(v) for v in seg["size"])
-    counts = seg["counts"]
-    if isinstance(counts, str):
-        counts = _rle_string_counts(counts)
-    flat = np.zeros(h * w, bool)
-    pos, val = 0, False
-    for c in counts:
-        c = int(c)
-        if c < 0 or pos + c > h * w:
-            raise ValueError("run lengths exceed the mask size")
-        if val:
-            flat[pos:pos + c] = True
-        pos += c
-        val = not val
-    return flat.reshape(w, h).T  # COCO runs go down columns (Fortran order)
-
-
-def _rle_string_counts(s: str) -> list[int]:
-    """pycocotools' compressed RLE: 5-bit groups, continuation bit, delta from two back."""
-    counts: list[int] = []
-    p = 0
-    while p < len(s):
-        x, k, more = 0, 0, True
-        while more:
-            c = ord(s[p]) - 48
-            x |= (c & 0x1F) << (5 * k)
-            more = bool(c & 0x20)
-            p += 1
-            k += 1
-            if not more and (c & 0x10):
-                x |= -1 << (5 * k)
-        if len(counts) > 2:
-            x += counts[-2]
-        counts.append(x)
-    return counts
-
-
-def encode_rle(mask: np.ndarray) -> dict:
-    """Uncompressed COCO RLE of a bool mask (what CVAT writes for mask shapes)."""
-    flat = np.asarray(mask, bool).T.ravel()
-    change = np.nonzero(np.diff(np.concatenate([[False], flat, [False]]).astype(np.int8)))[0]
-    edges = np.concatenate([[0], change, [flat.size]])
-    counts = np.diff(edges).tolist()
-    if counts and counts[-1] == 0:
-        counts.pop()
-    return {"size": [int(mask.shape[0]), int(mask.shape[1])], "counts": counts}
-
-
-# ---------------------------------------------------------------------------- writers
-
-
-def coco_document(images: list[tuple[str, tuple[int, int], list[dict]]]) -> dict:
-    """A CVAT-style COCO document; polygons with holes become RLE masks (COCO polygons
-    cannot hold holes)."""
-    doc = {"info": {"description": "written by vine data export-raw"}, "licenses": [],
-           "categories": [{"id": cid, "name": RELEASE_NAMES[cid], "supercategory": ""}
-                          for cid in range(1, len(F.CLASSES))],
-           "images": [], "annotations": []}
-    aid = 1
-    for iid, (name, (h, w), polys) in enumerate(images, 1):
-        doc["images"].append({"id": iid, "file_name": name, "height": h, "width": w})
-        for p in polys:
-            cid = F.CLASS_ID[p["label"]]
-            if p.get("holes"):
-                m = rasterize_polygons([p], (h, w), fill=F.UNLABELLED) != F.UNLABELLED
-                seg: dict | list = encode_rle(m)
-            else:
-                seg = [np.asarray(p["points"], float).ravel().tolist()]
-            doc["annotations"].append({"id": aid, "image_id": iid, "category_id": cid,
-                                       "segmentation": seg, "iscrowd": int(isinstance(seg, dict)),
-                                       "area": 0, "bbox": []})
-            aid += 1
-    return doc
-
-
-def labelme_document(image_name: str, shape: tuple[int, int], polys: list[dict]) -> dict:
-    """A labelme JSON; each hole is a shape flagged `hole` with its outer shape's group_id."""
-    shapes = []
-    for g, p in enumerate(polys, 1):
-        shapes.append({"label": RELEASE_NAMES[F.CLASS_ID[p["label"]]],
-                       "points": np.asarray(p["points"], float).tolist(),
-                       "group_id": g, "shape_type": "polygon", "flags": {}})
-        for hole in p.get("holes") or []:
-            shapes.append({"label": RELEASE_NAMES[F.CLASS_ID[p["label"]]],
-                           "points": np.asarray(hole, float).tolist(), "group_id": g,
-                           "shape_type": "polygon", "flags": {"hole": True}})
-    return {"version": "5.2.1", "flags": {}, "shapes": shapes, "imagePath": image_name,
-            "imageData": None, "imageHeight": int(shape[0]), "imageWidth": int(shape[1])}
-
-
-def colour_table_text() -> str:
-    return "".join(f"{r} {g} {b} {RELEASE_NAMES[cid]}\n"
-                   for cid, (r, g, b) in RELEASE_COLOURS.items())
-
-
-def colour_mask_bgr(mask: np.ndarray) -> np.ndarray:
-    """A class mask painted with RELEASE_COLOURS, in OpenCV's BGR order for imwrite."""
-    lut = np.zeros((256, 3), np.uint8)
-    for cid, (r, g, b) in RELEASE_COLOURS.items():
-        lut[cid] = (b, g, r)
-    return lut[mask]

@@ -7,23 +7,21 @@
 Each scan: one Concord-like high-cordon vine (growth.py) with neighbours, trellis, ground
 and the next row, meshed (mesh.py) and ray cast (render.py) from two rectified stereo pairs
 at seven slider positions (cameras.py). Scan `index` of seed `seed` is the same whatever
-the number of workers.
+the number of workers (each scan draws from its own random stream, `scan_rng`).
 """
 
 from __future__ import annotations
 
 import math
 import os
-import signal
-import sys
-import threading
-from concurrent.futures import ProcessPoolExecutor
+from contextlib import closing
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
 from vinedata import format as F
+from vinedata.parallel import check_stop, map_jobs
 
 GENERATOR_VERSION = 1
 
@@ -181,43 +179,6 @@ def labelled_plan(n_scans: int, seed: int, fraction: float) -> np.ndarray:
     return flags.reshape(n_scans, 2 * F.N_POSITIONS)
 
 
-_STOP = threading.Event()
-
-
-def _on_signal(signum, frame):  # noqa: ARG001
-    _STOP.set()
-    raise KeyboardInterrupt
-
-
-def install_interrupt_handlers() -> None:
-    """Ctrl-C and SIGTERM stop `synthesize` cleanly (the temporary file is removed).
-
-    A KeyboardInterrupt raised while Python runs a weakref or __del__ callback is swallowed
-    ("Exception ignored in ..."), so the handler also sets a flag that the scan loop checks.
-    """
-    _STOP.clear()
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
-    # ...and that swallowed interrupt must not print its traceback on the user's terminal.
-    if getattr(sys.unraisablehook, "__name__", "") != "_quiet_interrupts":
-        default = sys.unraisablehook
-
-        def _quiet_interrupts(u):
-            if not isinstance(u.exc_value, KeyboardInterrupt):
-                default(u)
-        sys.unraisablehook = _quiet_interrupts
-
-
-def _check_stop() -> None:
-    if _STOP.is_set():
-        raise KeyboardInterrupt
-
-
-def _ignore_sigint() -> None:
-    # workers leave interrupts to the parent, which owns the output file
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 def _worker(args: tuple) -> F.Scan:
     index, seed, preset, flags, overrides = args
     scan = generate_scan(index, seed, preset, labelled=flags, **overrides)
@@ -230,8 +191,8 @@ def synthesize(out: str | os.PathLike, n_scans: int, seed: int, preset: str = "s
                progress: bool = False, **overrides) -> Path:
     """Render `n_scans` scans into a dataset file, written atomically; returns its path."""
     from vinedata.atomic import check_writable
-    from vinedata.progress import progress as bar
     from vinedata.errors import VineError
+    from vinedata.progress import progress as bar
     from vinedata.store import DatasetWriter
 
     if n_scans < 1:
@@ -249,25 +210,13 @@ def synthesize(out: str | os.PathLike, n_scans: int, seed: int, preset: str = "s
                        created_by="vine data synth") as w:
         # `with`: the bar ends before the error line, not after it at garbage collection
         with bar(total=n_scans, desc="synth", unit="scan", disable=not progress) as it:
-            if workers == 1:
-                for job in jobs:
-                    scan = _worker(job)
-                    _check_stop()
+            # workers (vinedata.parallel) ignore Ctrl-C: this process owns the file
+            with closing(map_jobs(_worker, jobs, workers)) as scans:
+                for scan in scans:
                     w.add_scan(scan)
-                    _check_stop()
+                    check_stop()  # an interrupt swallowed while the scan was written
                     it.update()
-            else:
-                pool = ProcessPoolExecutor(max_workers=min(workers, n_scans), initializer=_ignore_sigint)
-                try:
-                    for scan in pool.map(_worker, jobs):
-                        _check_stop()
-                        w.add_scan(scan)
-                        _check_stop()
-                        it.update()
-                finally:
-                    pool.shutdown(wait=True, cancel_futures=True)
     return out
 
 
-__all__ = ["PRESETS", "generate_scan", "synthesize", "preset_params", "labelled_plan",
-           "install_interrupt_handlers"]
+__all__ = ["PRESETS", "generate_scan", "synthesize", "preset_params", "labelled_plan"]

@@ -5,17 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from vinedata import format as F
-
-
-def _samples(nodes: np.ndarray, edges: np.ndarray, radius: np.ndarray,
-             step_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Points every <= step_m along each edge, with the edge index and radius of each."""
-    a, b = nodes[edges[:, 0]], nodes[edges[:, 1]]
-    n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step_m).astype(int))
-    which = np.repeat(np.arange(len(edges)), n + 1)
-    t = np.concatenate([np.linspace(0, 1, k + 1) for k in n])
-    pts = a[which] + t[:, None] * (b - a)[which]
-    return pts, which, radius[which]
+from vinedata.geometry import edge_samples
 
 
 def cane_contacts(skeleton: dict[str, np.ndarray], gap_m: float = 0.01, step_m: float = 0.004,
@@ -41,7 +31,8 @@ def cane_contacts(skeleton: dict[str, np.ndarray], gap_m: float = 0.01, step_m: 
         owners.setdefault(int(u), set()).add(tag)
         owners.setdefault(int(v), set()).add(tag)
     joints = np.array([u for u, s in owners.items() if len(s) > 1], int)
-    pts, which, rad = _samples(nodes, edges[keep], skeleton["radius"][keep], step_m)
+    pts, which = edge_samples(nodes, edges[keep], step_m)  # both ends of each edge
+    rad = skeleton["radius"][keep][which]
     ids = cid[keep][which]
     from scipy.spatial import cKDTree
 

@@ -36,12 +36,8 @@ def _row(name: str, s: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     from vinedata.progress import progress
 
-    from skeleton.vigor.model import vigor_report
+    from skeleton.vigor.report import vigor_report
 
-    if not 0 < args.test_size < 1:
-        from vinedata.errors import VineError
-
-        raise VineError(f"--test-size must lie between 0 and 1 (got {args.test_size})")
     r = vigor_report(args.dataset, args.clouds, args.skeletons, args.masks, args.source,
                      args.predicted_clouds, args.predicted_skeletons, args.folds,
                      args.test_size, args.seed, args.method, args.out, progress)

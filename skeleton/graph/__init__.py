@@ -1,0 +1,219 @@
+"""The paper's graph-and-refine skeletonizer (§IV-C): `GraphSkeletonizer().run(points)`.
+
+    clean_points ─ voxel_downsample ─ radius_graph ─ spanning_forest ─ close_cycles
+    ─ detect_loops ─ remove_barbs ─ topology ─ split_segments ─ assign_points
+    ─ fit_lines ─ [redundant_edges: prune, refit] ─ assign_points ─ fit_lines
+    ─ estimate_radii ─> Skeleton
+
+The steps live where they come from: `paper` (the paper's graph steps, in its order),
+`fit` (lines along topology, radius estimation), `refine` (our additions, each measured),
+`sparse` (the adjacency helpers they share). `skeletonize` calls them in order.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from contextlib import contextmanager
+
+import numpy as np
+
+from vinedata.errors import VineError
+from vinedata.geometry import clean_points
+
+from skeleton.graph.fit import (assign_points, estimate_radii, fit_lines, fit_subset, mean_radii,
+                                point_distances, split_segments)
+from skeleton.graph.paper import (close_cycles, closed_forest, detect_loops, radius_graph, remove_barbs,
+                                  spanning_forest, topology, voxel_downsample)
+from skeleton.graph.refine import (cluster_keep, drop_edges, drop_short_clusters, redundant_edges,
+                                   smooth_nodes)
+from skeleton.graph.sparse import compact
+from skeleton.model import Skeleton
+from skeleton.skeletonizer import Skeletonizer
+
+
+class GraphSkeletonizer(Skeletonizer):
+    """The paper's graph-and-refine skeletonizer (§IV-C). Lengths in metres.
+
+    Parameters
+    ----------
+    voxel_m : voxel downsampling size (15 mm).
+    neighbour_radius_m : r_s of the locally connected graph (the paper's starting point
+        is 25 mm; 35 mm joins the gaps stereo leaves in occluded canes, halving clusters on
+        fused synthetic stereo clouds at equal F1).
+    barb_length_m : δ_b, shorter leaf branches are removed (30 mm).
+    loop_length_m : δ_l, the MST distance two leaves need before a cycle between them is
+        closed (220 mm).
+    segment_m : target segment length along a topological edge (60 mm).
+    min_cluster_points, min_cluster_m : smaller clusters (cloud points, extent; skeleton
+        length at the end) are dropped (8 points, 40 mm).
+    close_cycles : close the loops the MST broke (False: the graph-nocycles variant).
+    smooth_iterations : sheet smoothing (`refine.smooth_nodes`; 0, off: it costs cane recall).
+    prune_redundant : drop topological edges that run inside a thicker branch's fitted tube.
+    fit : "joint" (axis and radius, (d − r)²) or "line" (point-to-line only; on half-shell
+        stereo points it pulls a 2 cm cordon's axis ~1 cm toward the camera: F1 0.70 vs 0.98).
+    radius_prior_m, prior_factor, smooth_factor : radius regression (γ_p = prior_factor·k,
+        γ_s = smooth_factor·k). The paper's γ_p = k halves the gap between a cordon's
+        radius and the 5 mm prior (median radius error 0.8 mm on synthetic vines); 0.05·k
+        keeps the prior for segments with few points and gives 0.4 mm.
+    radius_min_m, radius_max_m : physical radius range (1 mm, 60 mm).
+    assign_m : points farther than this from every segment are not fitted (30 mm).
+    fit_points_per_segment : the line and radius fits use a random subset of the cloud of
+        this many points per segment on average (a 6 cm line and its radius are fixed to a
+        fraction of a millimetre by a few dozen points; the fit's cost then follows the
+        skeleton's length, not the cloud's density).
+    fit_iterations : Levenberg–Marquardt steps of the first fit (5).
+    huber_m : robust-loss scale of the fit (2 mm).
+    seed : the fit subset's random draw.
+    """
+
+    method = "graph"
+    positive = ("voxel_m", "neighbour_radius_m", "segment_m", "assign_m")
+
+    def __init__(self, voxel_m: float = 0.015, neighbour_radius_m: float = 0.035,
+                 barb_length_m: float = 0.03, loop_length_m: float = 0.22,
+                 segment_m: float = 0.06, min_cluster_points: int = 8,
+                 min_cluster_m: float = 0.04, close_cycles: bool = True,
+                 smooth_iterations: int = 0, prune_redundant: bool = True, fit: str = "joint",
+                 radius_prior_m: float = 0.005, prior_factor: float = 0.05,
+                 smooth_factor: float = 0.1, radius_min_m: float = 0.001,
+                 radius_max_m: float = 0.06, assign_m: float = 0.03,
+                 fit_points_per_segment: int = 48, fit_iterations: int = 5,
+                 huber_m: float = 0.002, seed: int = 0):
+        self.voxel_m = voxel_m
+        self.neighbour_radius_m = neighbour_radius_m
+        self.barb_length_m = barb_length_m
+        self.loop_length_m = loop_length_m
+        self.segment_m = segment_m
+        self.min_cluster_points = min_cluster_points
+        self.min_cluster_m = min_cluster_m
+        self.close_cycles = close_cycles
+        self.smooth_iterations = smooth_iterations
+        self.prune_redundant = prune_redundant
+        self.fit = fit
+        self.radius_prior_m = radius_prior_m
+        self.prior_factor = prior_factor
+        self.smooth_factor = smooth_factor
+        self.radius_min_m = radius_min_m
+        self.radius_max_m = radius_max_m
+        self.assign_m = assign_m
+        self.fit_points_per_segment = fit_points_per_segment
+        self.fit_iterations = fit_iterations
+        self.huber_m = huber_m
+        self.seed = seed
+
+    def check_params(self) -> None:
+        """Raise VineError on the first parameter outside its range."""
+        if self.fit not in ("joint", "line"):
+            raise VineError(f"fit must be 'joint' or 'line', got {self.fit!r}")
+        super().check_params()
+
+    def run(self, points, timings: dict | None = None) -> Skeleton:
+        """Skeleton of a cloud of cane/cordon points (N, 3) in metres (`timings`: seconds per step)."""
+        self.check_params()
+        return skeletonize(points, self, timings)
+
+
+class StepTimer:
+    """Wall and CPU seconds per named step, summed over repeats, into a dict (none: no-op)."""
+
+    def __init__(self, out: dict | None = None):
+        self.out = out
+
+    @contextmanager
+    def __call__(self, name: str):
+        if self.out is None:
+            yield
+            return
+        t, c = time.perf_counter(), time.process_time()
+        try:
+            yield
+        finally:
+            wall, cpu = self.out.get(name, (0.0, 0.0))
+            self.out[name] = [wall + time.perf_counter() - t, cpu + time.process_time() - c]
+
+
+def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Skeleton:
+    """The §IV-C pipeline, step by step (`timings`, if given, gets seconds per step)."""
+    params = p.recorded_params()
+    timer = StepTimer(timings)
+    with timer("voxel_downsample"):
+        pts = clean_points(points)
+        nodes, counts = voxel_downsample(pts, p.voxel_m)
+    # §IV-C1: locally connected graph, MST per cluster, closing the cycles it broke
+    with timer("radius_graph"):
+        graph = radius_graph(nodes, p.neighbour_radius_m)
+    with timer("smooth_nodes"):
+        nodes, graph = smooth_nodes(nodes, counts, graph, p.smooth_iterations)
+    with timer("spanning_forest"):
+        tree, labels = spanning_forest(graph)
+    with timer("close_cycles"):
+        keep = cluster_keep(nodes, counts, labels, p.min_cluster_points, p.min_cluster_m)
+        closing = close_cycles(tree, graph, p.loop_length_m) if p.close_cycles \
+            else np.zeros((0, 2), np.int64)
+        adj = closed_forest(tree, closing, nodes, keep)
+    # §IV-C2: loops, barbs, topology, lines along it
+    with timer("remove_barbs"):
+        adj = remove_barbs(adj, nodes, p.barb_length_m, keep=detect_loops(adj))
+    topo, endpoints, segments, seg_topo, fit_pts, seg, r = fit_topology(adj, nodes, pts, p, timer)
+    if len(segments) == 0:
+        _warn_empty(len(pts), len(nodes))
+        return Skeleton.empty(params)
+    if p.prune_redundant:
+        with timer("prune_redundant"):
+            if p.fit != "joint":  # the tube test needs radii: take the mean point distance
+                r = mean_radii(fit_pts, seg, endpoints, segments)
+            extra = redundant_edges(topo, adj, endpoints, segments, seg_topo, r, p.voxel_m / 2)
+        if extra.any():
+            with timer("remove_barbs"):
+                adj = remove_barbs(drop_edges(adj, topo, extra), nodes, p.barb_length_m)
+            topo, endpoints, segments, seg_topo, fit_pts, seg, r = fit_topology(
+                adj, nodes, fit_pts, p, timer)
+    # the fit moved lines onto their axes; points are re-associated with the moved lines
+    # (crossing canes trade points) and the fit refined
+    with timer("assign_points"):
+        seg = assign_points(fit_pts, endpoints, segments, p.assign_m)
+    with timer("fit_lines"):
+        endpoints, _ = fit_lines(fit_pts, seg, endpoints, segments, joint=p.fit == "joint",
+                                 huber_m=p.huber_m, iterations=max(2, p.fit_iterations // 2),
+                                 radius_range_m=(p.radius_min_m, p.radius_max_m),
+                                 max_per_segment=p.fit_points_per_segment)
+    with timer("estimate_radii"):
+        radius = estimate_radii(point_distances(fit_pts, seg, endpoints, segments), seg, segments,
+                                len(endpoints), p.radius_prior_m, p.prior_factor, p.smooth_factor,
+                                (p.radius_min_m, p.radius_max_m))
+    with timer("drop_short_clusters"):
+        endpoints, segments = compact(endpoints, segments)
+        sk = drop_short_clusters(Skeleton.from_graph(endpoints, segments, radius, params),
+                                 p.min_cluster_m)
+    if len(sk.edges) == 0:
+        _warn_empty(len(pts), len(nodes))
+    return sk
+
+
+def fit_topology(adj, nodes: np.ndarray, points: np.ndarray, p: GraphSkeletonizer,
+                 timer: StepTimer) -> tuple:
+    """Get lines along topology: topology, segments, fit subset, assigned points, one fit."""
+    with timer("topology"):
+        topo = topology(adj, nodes)
+        endpoints, segments, seg_topo = split_segments(topo, nodes, p.segment_m)
+    with timer("assign_points"):
+        points = fit_subset(points, len(segments), p.fit_points_per_segment, p.seed)
+        if len(segments) == 0:
+            unassigned = np.full(len(points), -1, np.int64)
+            return topo, endpoints, segments, seg_topo, points, unassigned, np.zeros(0)
+        seg = assign_points(points, endpoints, segments, p.assign_m)
+    with timer("fit_lines"):
+        endpoints, r = fit_lines(points, seg, endpoints, segments, joint=p.fit == "joint",
+                                 huber_m=p.huber_m, iterations=p.fit_iterations,
+                                 radius_range_m=(p.radius_min_m, p.radius_max_m),
+                                 max_per_segment=p.fit_points_per_segment)
+    return topo, endpoints, segments, seg_topo, points, seg, r
+
+
+def _warn_empty(n_points: int, n_voxels: int) -> None:
+    warnings.warn(f"no skeleton: no cluster of {n_points} points ({n_voxels} voxels) is big "
+                  "enough to keep", RuntimeWarning, stacklevel=4)
+
+
+__all__ = ["GraphSkeletonizer", "skeletonize", "fit_topology", "StepTimer"]

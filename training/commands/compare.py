@@ -1,0 +1,41 @@
+"""`vine train compare DATA.h5 OUTDIR [...] [-- LIGHTNINGCLI OVERRIDES...]`: the four-model /
+augmentation study (training.compare), its table printed."""
+
+from __future__ import annotations
+
+import argparse
+
+from vinedata.cli_util import add_json, print_json
+
+# What follows `--` reaches run() unparsed, as args.passthrough (see vinedata.cli_util).
+PASSTHROUGH = True
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from training.compare import MODELS
+
+    p.epilog = "Arguments after -- go to each LightningCLI fit (e.g. -- --data.crop 96)."
+    p.add_argument("data", help="dataset file (.h5)")
+    p.add_argument("out", help="output folder (runs/, results.csv, results.md, f1.png)")
+    p.add_argument("--models", nargs="+", default=list(MODELS))
+    p.add_argument("--augment", nargs="+", default=["geometric"],
+                   help="presets: none geometric photometric both")
+    p.add_argument("--variant", default="quick", choices=["quick", "full"])
+    p.add_argument("--epochs", type=int, default=None, help="override max_epochs")
+    add_json(p)
+    p.set_defaults(passthrough=[])
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+    from pathlib import Path
+
+    from training.compare import compare
+
+    rows = compare(args.data, args.out, args.models, args.augment, args.variant, args.epochs,
+                   args.passthrough)
+    if args.json:
+        print_json(rows)
+    else:
+        sys.stdout.write((Path(args.out) / "results.md").read_text())
+    return 0

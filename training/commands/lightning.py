@@ -1,0 +1,76 @@
+"""`vine train fit|validate|test|predict`: LightningCLI, given the command line whole.
+
+    vine train fit --config unet-quick --data.path DATA.h5
+    vine train fit --config ... --ckpt_path runs/unet-quick/version_0/checkpoints/last.ckpt
+    vine train test --config ... --ckpt_path .../best.ckpt
+    vine train predict --ckpt_path unet-synth --data.path DATA.h5 \
+        --out MASKS.h5 [--dilate 3] [--probabilities true] [--overwrite true]
+
+jsonargparse parses these (so `--help` is LightningCLI's); this module only looks at a few
+flags first: shipped checkpoints and configs by name (`training.shipped`), and bad inputs as
+one line before a trainer is built. Every `--trainer.*` option (devices, strategy,
+num_nodes, accelerator, precision, ...) goes to Lightning's Trainer unchanged, so DDP is
+`--trainer.strategy ddp --trainer.devices N --trainer.num_nodes M`. For predict, the model's
+architecture and training scale come from the checkpoint (LightningCLI reads its
+hyper-parameters), so no config is needed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Callable
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    # Only for the group's listing: training/cli.py hands these commands to main() before
+    # argparse sees them, since LightningCLI parses (and documents) its own options.
+    p.add_argument("options", nargs=argparse.REMAINDER, help="LightningCLI options (see --help)")
+    p.set_defaults(subcommand=p.prog.split()[-1])
+
+
+def run(args: argparse.Namespace) -> int:
+    return main([args.subcommand, *args.options])
+
+
+def main(argv: list[str]) -> int:
+    """`argv` = subcommand and its LightningCLI options."""
+    from training.lightning import check_checkpoint, check_dataset, run_lightning
+    from training.shipped import resolve_checkpoint, resolve_config
+    from vinedata.atomic import check_writable
+
+    argv = _rewrite(_rewrite(list(argv), "--ckpt_path", resolve_checkpoint),
+                    "--config", resolve_config)
+    if (ckpt := _flag(argv, "--ckpt_path")) is not None:
+        check_checkpoint(ckpt)
+    if (data := _flag(argv, "--data.path")) is not None:
+        check_dataset(data)
+    if argv[0] == "predict" and (out := _flag(argv, "--out")) is not None:
+        check_writable(out, str(_flag(argv, "--overwrite")).lower() in ("true", "1", "yes"))
+    cli = run_lightning(argv)
+    w = cli.masks_writer
+    if w is not None:
+        sys.stderr.write(f"wrote {w.out}: masks of {len(w.written)} scan pairs"
+                         f"{f', dilated {w.dilate_px:g} px' if w.dilate_px else ''}\n")
+    return 0
+
+
+def _flag(argv: list[str], name: str) -> str | None:
+    """The value of the first `name VALUE` or `name=VALUE` in `argv`."""
+    for i, a in enumerate(argv):
+        if a.startswith(name + "="):
+            return a.split("=", 1)[1]
+        if a == name and i + 1 < len(argv):
+            return argv[i + 1]
+    return None
+
+
+def _rewrite(argv: list[str], name: str, fn: Callable[[str], str]) -> list[str]:
+    """`argv` with every value of flag `name` replaced by `fn(value)`."""
+    out = list(argv)
+    for i, a in enumerate(out):
+        if a.startswith(name + "="):
+            out[i] = f"{name}={fn(a.split('=', 1)[1])}"
+        elif a == name and i + 1 < len(out):
+            out[i + 1] = fn(out[i + 1])
+    return out

@@ -1,0 +1,64 @@
+"""The parameters of `vine data clouds` (`CloudParams`), shared by every step of the build."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+
+from vinedata.clouds.registration import ICPParams
+from vinedata.clouds.stereo import SGBMParams
+from vinedata.errors import VineError
+
+LABEL_SOURCES = ("labels", "truth")
+DISPARITY_SOURCES = ("auto", "stored", "sgbm")
+
+
+@dataclass(frozen=True)
+class CloudParams:
+    """Parameters of `vine data clouds`; lengths in metres."""
+
+    labels: str = "labels"  # class source without a masks file: dataset labels or truth/classes
+    disparity: str = "auto"  # stored disparity, SGBM, or stored where present else SGBM
+    dilate_px: float | None = None  # §IV-B2 dilation for precision of the cane class, pixels
+    voxel_m: float = 0.002  # output voxel size (one point per voxel and class); 0 = keep all
+    pixel_step: int = 1  # use every step-th pixel row and column
+    min_depth_m: float = 0.3  # points nearer than this to their camera are dropped ...
+    max_depth_m: float = 2.5  # ... and farther (stereo depth error grows as z^2)
+    overlap_ratio: float | None = 1.1  # drop points this much farther than the nearest camera
+    overlap_voxel_m: float = 0.02  # the cell size in which cameras' distances are compared
+    register: bool = True  # ICP refinement of the initial poses
+    icp: ICPParams = field(default_factory=ICPParams)
+    sgbm: SGBMParams = field(default_factory=SGBMParams)
+
+    def __post_init__(self):
+        if self.labels not in LABEL_SOURCES:
+            raise VineError(f"labels must be one of {LABEL_SOURCES}, got {self.labels!r}")
+        if self.disparity not in DISPARITY_SOURCES:
+            raise VineError(f"disparity must be one of {DISPARITY_SOURCES}, got {self.disparity!r}")
+        if self.voxel_m < 0 or self.overlap_voxel_m <= 0 or self.pixel_step < 1:
+            raise VineError("voxel sizes must be >= 0 (overlap cell > 0) and pixel_step >= 1")
+        if self.overlap_ratio is not None and self.overlap_ratio < 1.0:
+            raise VineError(f"overlap ratio must be >= 1 (or None to disable), got "
+                            f"{self.overlap_ratio}")
+        if self.dilate_px is not None and self.dilate_px < 0:
+            raise VineError(f"dilation cutoff must be >= 0 pixels, got {self.dilate_px}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_kwargs(cls, **kw) -> "CloudParams":
+        """Build from flat keyword arguments; `icp`/`sgbm` may be dicts or param objects."""
+        icp = kw.pop("icp", None)
+        sgbm = kw.pop("sgbm", None)
+        unknown = set(kw) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise VineError(f"unknown cloud parameter(s): {', '.join(sorted(unknown))}")
+        p = cls(**kw)
+        if icp is not None:
+            p = replace(p, icp=icp if isinstance(icp, ICPParams) else ICPParams(**icp))
+        if sgbm is not None:
+            p = replace(p, sgbm=sgbm if isinstance(sgbm, SGBMParams) else SGBMParams(**sgbm))
+        return p
+
+
+__all__ = ["CloudParams", "DISPARITY_SOURCES", "LABEL_SOURCES"]
