@@ -27,6 +27,20 @@ def check_writable(path: str | os.PathLike, overwrite: bool = False) -> Path:
     return path
 
 
+def check_outputs(paths, overwrite: bool = False) -> list[Path]:
+    """The same rule for a command's several outputs (a folder of figures and tables):
+    refuse before any work when one of them exists and overwriting was not asked for."""
+    paths = [Path(p) for p in paths]
+    existing = [p for p in paths if p.exists()]
+    if existing and not overwrite:
+        more = f" (and {len(existing) - 1} more)" if len(existing) > 1 else ""
+        raise VineError(f"{existing[0]} exists{more}; pass --overwrite to replace it")
+    for p in paths:
+        if p.is_dir():
+            raise VineError(f"{p} is a directory, expected a file path")
+    return paths
+
+
 def _remove_orphans(path: Path) -> None:
     """Delete temporaries of `path` left by writers that were killed (SIGKILL, power loss)."""
     for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.part"):
