@@ -143,6 +143,34 @@ def read_skeleton_arrays(f, scan_id: str, method: str,
             "params": params}
 
 
+def recorded_clouds_sha256(f) -> str:
+    """sha256 of the clouds file an open skeletons file was computed from.
+
+    Files written before skeletons files recorded their dataset kept the clouds file's
+    path and sha256 in the dataset attributes.
+    """
+    if F.A_CLOUDS_SHA256 in f.attrs:
+        return str(f.attrs[F.A_CLOUDS_SHA256])
+    return str(f.attrs.get(F.A_DATASET_SHA256, ""))
+
+
+def check_skeletons_of(path: str | os.PathLike, dataset: str | os.PathLike,
+                       clouds: str | os.PathLike | None = None) -> None:
+    """Refuse a skeletons file computed from another dataset (`check_derived_of`).
+
+    A file of the older layout names its clouds file where its dataset belongs: it is
+    checked against `clouds`, the file it must then have been computed from.
+    """
+    from vinedata.provenance import check_derived_of
+
+    with open_skeletons(path) as f:
+        legacy = F.A_CLOUDS_SHA256 not in f.attrs
+    if not legacy:
+        check_derived_of(path, dataset)
+    elif clouds is not None:
+        check_derived_of(path, clouds)
+
+
 def skeleton_methods(path: str | os.PathLike) -> dict[str, list[str]]:
     """Scan id -> methods stored for it, in a skeletons file."""
     with open_skeletons(path) as f:

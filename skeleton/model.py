@@ -54,6 +54,16 @@ class Skeleton:
     def empty(cls, params: dict | None = None) -> "Skeleton":
         return cls.from_graph(np.zeros((0, 3)), np.zeros((0, 2), np.int64), np.zeros(0), params)
 
+    def __repr__(self) -> str:
+        # a summary, not the arrays: printing a skeleton of 10^4 segments should fit a line
+        method = self.params.get("method")
+        radius = (f"radius {self.radius.min() * 1e3:.1f}-{self.radius.max() * 1e3:.1f} mm"
+                  if len(self.radius) else "no radius")
+        k = self.n_clusters
+        return (f"Skeleton({len(self.nodes)} nodes, {len(self.edges)} edges, "
+                f"{k} cluster{'' if k == 1 else 's'}, {self.length_m:.2f} m, {radius}"
+                + (f", method {method!r}" if method else "") + ")")
+
     @property
     def n_clusters(self) -> int:
         return int(len(np.unique(self.cluster))) if len(self.cluster) else 0

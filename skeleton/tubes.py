@@ -115,6 +115,38 @@ def vine_skeleton(seed: int = 0, n_canes: int = 14, x0: float = 0.0,
     return join(*parts)
 
 
+def drooping_vine_skeleton(seed: int = 0, n_canes: int = 10, tip_z: float = 0.15,
+                           trunk_radius: float = 0.022, cane_radius: float = 0.004) -> Skeleton:
+    """A vine whose canes rise, arch over and hang down past the trunk's base (at z 0.3).
+
+    The trunk (z 0.3-1.0), a cordon along x at 1 m, and `n_canes` canes that climb 0.15-0.3
+    m from the cordon, arch over sideways and hang straight down to `tip_z`: the lowest
+    points of the cloud are cane tips, as on a pruning-season vine.
+    """
+    rng = np.random.default_rng(seed)
+    z_c = 1.0
+    trunk = polyline(np.stack([np.zeros(11), np.zeros(11), np.linspace(0.3, z_c, 11)], 1),
+                     trunk_radius)
+    xs = np.linspace(-0.9, 0.9, 37)
+    cordon_nodes = np.stack([xs, np.zeros(len(xs)), np.full(len(xs), z_c)], 1)
+    mid = len(xs) // 2
+    parts = [trunk, polyline(cordon_nodes, 0.018)]
+    picks = rng.choice(np.r_[3:mid - 2, mid + 3:len(xs) - 3], n_canes, replace=False)
+    for i in picks:
+        x0 = xs[i]
+        rise = rng.uniform(0.15, 0.3)
+        arch = rng.uniform(0.08, 0.15) * np.sign(x0)  # arching away from the trunk
+        y = rng.uniform(-0.05, 0.05)
+        t = np.linspace(0, np.pi, 13)[1:]
+        up = np.stack([np.full(6, x0), np.linspace(0, y, 6), z_c + np.linspace(0, rise, 6)], 1)
+        over = np.stack([x0 + arch * (1 - np.cos(t)) / 2, np.full(len(t), y),
+                         z_c + rise + 0.05 * np.sin(t)], 1)
+        down = np.stack([np.full(12, x0 + arch), np.full(12, y),
+                         np.linspace(z_c + rise - 0.05, tip_z, 13)[1:]], 1)
+        parts.append(polyline(np.concatenate([up, over, down]), cane_radius))
+    return join(*parts)
+
+
 def row_skeleton(n_vines: int, seed: int = 0, spacing: float = 2.2) -> Skeleton:
     """Several vines along the row, `spacing` metres apart."""
     parts = []

@@ -79,7 +79,7 @@ def test_adtree_joins_everything_into_one_cluster_with_allometric_radii():
         tube(rng, [1.0, 0.2, 0.3], [1.4, 0.2, 0.6], 0.005, 3000)])
     sk = AdTreeSkeletonizer().run(pts)
     assert sk.n_clusters == 1
-    # The trunk radius comes from the lowest slice of points (half its XY extent).
+    # The trunk radius comes from the trunk's column of round slices (`find_trunk`).
     assert abs(sk.params["trunk_radius_m"] - trunk_r) < 0.004
     assert abs(sk.radius.max() - sk.params["trunk_radius_m"]) < 1e-9
     # The far tube is reached by a long bridging edge.
@@ -102,6 +102,61 @@ def test_adtree_radii_are_allometric_and_overestimated_up_the_main_path():
     # 6 mm canes come out thicker than they are (the paper's criticism).
     branch = sk.radius[(mid[:, 2] > 0.6) & (mid[:, 2] < 0.8)].max()
     assert branch > 1.1 * 0.006
+
+
+def test_adtree_trunk_is_the_trunk_not_the_drooping_cane_tips():
+    """Canes hang 15 cm below the trunk's base: the lowest points are tips, not the trunk."""
+    from skeleton.baselines.adtree import find_trunk
+    from skeleton.tubes import drooping_vine_skeleton, sample_visible
+
+    truth = drooping_vine_skeleton(seed=0, trunk_radius=0.022, cane_radius=0.004)
+    pts = sample_visible(truth, noise_m=0.001, seed=0)
+    z = pts[:, 2]
+    low = pts[z - z.min() <= 0.02 * (z.max() - z.min())]
+    # AdTree's rule (half the x-y extent of the lowest 2 % slice) read the tips spread along
+    # the row: a "trunk" hundreds of millimetres thick, rooted at a cane tip.
+    assert z.min() < 0.2 and (low[:, :2].max(0) - low[:, :2].min(0)).max() / 2 > 0.3
+    base, r = find_trunk(pts)
+    assert abs(r - 0.022) < 0.002
+    assert abs(base[2] - 0.3) < 0.02 and np.hypot(base[0], base[1]) < 0.03
+    sk = AdTreeSkeletonizer().run(pts)
+    assert sk.params["trunk_found"] and abs(sk.params["trunk_radius_m"] - 0.022) < 0.002
+    # radii scale down from the trunk's: nothing thicker than it, canes far thinner
+    assert sk.radius.max() == pytest.approx(sk.params["trunk_radius_m"])
+    mid = 0.5 * (sk.nodes[sk.edges[:, 0]] + sk.nodes[sk.edges[:, 1]])
+    hanging = (mid[:, 2] < 0.95) & (np.abs(mid[:, 0]) > 0.05)  # cane edges, off trunk and cordon
+    assert hanging.sum() > 20
+    cane = sk.radius[hanging]
+    assert (cane > 0).all() and np.percentile(cane, 95) < 2 * 0.004
+    # the edges up the trunk carry the whole vine: they keep the trunk's radius
+    trunk = (np.abs(mid[:, 0]) < 0.03) & (mid[:, 2] > 0.35) & (mid[:, 2] < 0.95)
+    assert sk.radius[trunk].max() > 0.8 * 0.022
+
+
+def test_adtree_without_a_trunk_warns_and_keeps_radii_small():
+    from skeleton.baselines.adtree import find_trunk
+
+    rng = np.random.default_rng(6)
+    pts = tube(rng, [0, 0, 1.0], [0.6, 0, 1.0], 0.004, 6000)  # one horizontal cane
+    assert find_trunk(pts) is None
+    with pytest.warns(RuntimeWarning, match="no trunk"):
+        sk = AdTreeSkeletonizer().run(pts)
+    assert not sk.params["trunk_found"]
+    assert 0.002 < sk.params["trunk_radius_m"] < 0.006  # the cane's own radius, fitted
+    assert sk.radius.max() <= sk.params["trunk_radius_m"] + 1e-12
+    # a hanging cane is a vertical stem, but no trunk: said, not taken for one
+    hanging = tube(rng, [0, 0, 0.5], [0, 0, 1.0], 0.004, 6000)
+    with pytest.warns(RuntimeWarning, match=r"thickest vertical stem is [34]\.\d mm"):
+        sk = AdTreeSkeletonizer().run(hanging)
+    assert not sk.params["trunk_found"]
+
+
+def test_circle_fit_known_answer():
+    from skeleton.baselines.adtree import circle_fit
+
+    t = np.linspace(np.pi / 2, 3 * np.pi / 2, 40)  # the half a camera sees
+    c, r, rms = circle_fit(np.c_[0.3 + 0.02 * np.cos(t), -0.1 + 0.02 * np.sin(t)])
+    assert np.allclose(c, [0.3, -0.1]) and r == pytest.approx(0.02) and rms < 1e-12
 
 
 def test_adtree_main_skeleton_drops_small_side_branches():

@@ -193,7 +193,7 @@ def test_masks_file_as_class_source_with_dilation(tiny_h5, tmp_path):
     # masks from another dataset are refused
     other = tmp_path / "other.h5"
     _write(other, [tiny_scan("scan000", seed=5)])
-    with pytest.raises(VineError, match="different dataset"):
+    with pytest.raises(VineError, match="masks were predicted for a different dataset"):
         build_clouds(other, tmp_path / "o.h5", masks=mf, progress=False)
 
 

@@ -254,3 +254,42 @@ def test_manifest_parsing_rejects_unsafe_names():
         parse_manifest("a" * 64 + "  ../etc/passwd\n", "http://h/", "m")
     with pytest.raises(VineError, match="m:1"):
         parse_manifest("nothex  x.zip\n", "http://h/", "m")
+
+
+def test_wrong_sha256_given_is_named_and_the_same_bytes_twice_stop_the_retries(release, tmp_path):
+    _, files = release
+    wrong = "0" * 64
+    with _Server(files) as srv:
+        with pytest.raises(VineError) as e:
+            download(tmp_path / "d", srv.url + "vine-stereo.tar.gz", sha256=wrong, retries=5,
+                     backoff_s=0.0, progress=False)
+        msg = str(e.value)
+        assert f"does not match the --sha256 given, {wrong}" in msg and "manifest" not in msg
+        assert "the same bytes arrived twice" in msg and "deleted" in msg
+        assert hashlib.sha256(files["vine-stereo.tar.gz"]).hexdigest() in msg
+        # a checksum that is simply wrong costs two transfers, not retries + 1
+        assert [n for n, _ in srv.log] == ["vine-stereo.tar.gz"] * 2
+        # the documented rule for a file that never passes: deleted, as for a manifest's
+        assert not list((tmp_path / "d").glob("vine-stereo.tar.gz*"))
+        bad = tmp_path / "SHA256SUMS"
+        bad.write_text(f"{wrong}  vine-stereo-copy.zip\n")
+        with pytest.raises(VineError, match=f"does not match the manifest's {wrong}"):
+            download(tmp_path / "m", srv.url, manifest=str(bad), retries=1, backoff_s=0.0,
+                     progress=False)
+        assert not list((tmp_path / "m").glob("vine-stereo-copy.zip*"))
+
+
+def test_download_json_is_one_document_with_paths_as_strings(release, tmp_path):
+    import json
+
+    _, files = release
+    data = files["vine-stereo.tar.gz"]
+    with _Server(files) as srv:
+        r = subprocess.run([sys.executable, "-m", "vine", "data", "download", str(tmp_path / "d"),
+                            "--url", srv.url + "vine-stereo.tar.gz",
+                            "--sha256", hashlib.sha256(data).hexdigest(), "--json"],
+                           capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["dest"] == str(tmp_path / "d") and doc["fetched"] == ["vine-stereo.tar.gz"]
+    assert doc["extracted"] == ["vine-stereo"] and doc["bytes"] == len(data)

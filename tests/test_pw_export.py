@@ -148,3 +148,40 @@ def test_export_cli_and_bad_input(tmp_path, capsys):
     assert main(["data", "export-pw", p["dataset"], p["clouds"], str(tmp_path / "w.h5")]) == 2
     err = capsys.readouterr().err
     assert "scan001" in err and "NaN" in err and not (tmp_path / "w.h5").exists()
+
+
+def test_collate_full_batches_full_resolution_vines(tmp_path):
+    """Full-resolution clouds differ in size per vine: collate_full pads them, with masks."""
+    import torch
+    from torch.utils.data import DataLoader
+
+    from skeleton.vigor.dataset import PruningWeightDataset, collate_full
+    from skeleton.vigor.export import export_pruning_weight
+
+    p = write_vine_files(tmp_path, n=5, masks=False)
+    out = tmp_path / "pw.h5"
+    export_pruning_weight(p["dataset"], p["clouds"], out, skeletons=p["skeletons"], n_points=32)
+    ds = PruningWeightDataset(out, full=True, skeleton=True)
+    sizes = [len(ds[i]["cane_points"]) for i in range(len(ds))]
+    assert len(set(sizes)) == 5  # every vine its own size: the default collate cannot stack
+    with pytest.raises(RuntimeError):
+        next(iter(DataLoader(ds, batch_size=2)))
+    batches = list(DataLoader(ds, batch_size=2, collate_fn=collate_full))
+    assert [len(b["scan_id"]) for b in batches] == [2, 2, 1]
+    seen = 0
+    for b in batches:
+        n = b["cane_points_length"]
+        assert b["cane_points"].shape == (len(n), int(n.max()), 3)
+        assert b["cane_points_mask"].sum(1).tolist() == n.tolist()
+        assert b["points"].shape == (len(n), 32, 3) and b["features"].shape == (len(n), 5)
+        for i, sid in enumerate(b["scan_id"]):
+            item = ds[ds.scan_ids.index(sid)]
+            k = int(n[i])
+            assert torch.equal(b["cane_points"][i, :k], item["cane_points"])
+            assert (b["cane_points"][i, k:] == 0).all()
+            assert torch.equal(b["cordon_points"][i, :b["cordon_points_length"][i]],
+                               item["cordon_points"])
+            assert torch.equal(b["edges"][i, :2], item["edges"])
+            seen += 1
+    assert seen == 5
+    assert batches[0]["pruning_weight"].tolist() == pytest.approx([0.5, 0.6])

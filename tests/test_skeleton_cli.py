@@ -141,7 +141,9 @@ def test_batch_writes_every_scan_and_appends_a_variant(clouds_h5, tmp_path, caps
     doc = json.loads(capsys.readouterr().out)
     assert [r["scan"] for r in doc["scans"]] == ["scan000", "scan001"]
     with h5py.File(out) as f:
-        assert f.attrs[F.A_KIND] == "skeletons" and f.attrs[F.A_DATASET] == str(clouds_h5)
+        assert f.attrs[F.A_KIND] == "skeletons" and f.attrs[F.A_CLOUDS] == str(clouds_h5)
+        # the dataset the clouds file names is the skeletons file's dataset too
+        assert f.attrs[F.A_DATASET] == "none.h5" and len(f.attrs[F.A_CLOUDS_SHA256]) == 64
     for sid in ("scan000", "scan001"):
         sk = load_batch_skeleton(out, sid, "graph")
         # the input is the scan's cane + cordon points, leaves excluded

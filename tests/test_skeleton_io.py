@@ -28,6 +28,17 @@ def test_one_skeleton_length_on_a_constructed_graph():
     assert sk.cluster.tolist() == [0, 0, 0, 1]
 
 
+def test_repr_is_a_short_summary():
+    sk = triangle_and_stick()
+    assert repr(sk) == "Skeleton(5 nodes, 4 edges, 2 clusters, 14.00 m, radius 4.0-30.0 mm)"
+    big = Skeleton.from_graph(np.random.default_rng(0).random((5000, 3)),
+                              np.c_[np.arange(4999), np.arange(1, 5000)], 0.005,
+                              params={"method": "graph"})
+    assert len(repr(big)) < 120 and repr(big).endswith("1 cluster, " + f"{big.length_m:.2f}"
+                                                        " m, radius 5.0-5.0 mm, method 'graph')")
+    assert str(Skeleton.empty()) == "Skeleton(0 nodes, 0 edges, 0 clusters, 0.00 m, no radius)"
+
+
 def test_ply_round_trip_and_layout(tmp_path):
     from plyfile import PlyData
 

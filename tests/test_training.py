@@ -3,8 +3,11 @@ compare, DDP pass-through."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -159,8 +162,47 @@ def fitted(tiny4, tmp_path_factory):
     from training.cli import main
 
     root = tmp_path_factory.mktemp("fit")
-    assert main(fit_args(tiny4, root, epochs=2, config="unet-quick")) == 0
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(fit_args(tiny4, root, epochs=2, config="unet-quick")) == 0
+    (root / "fit.stderr").write_text(err.getvalue())  # for the test of what a fit says
     return root / "run" / "version_0"
+
+
+def test_fit_names_its_checkpoint_folder_on_stderr(fitted):
+    said = (fitted.parents[1] / "fit.stderr").read_text().splitlines()
+    line = next(ln for ln in said if ln.startswith("checkpoints in "))
+    folder, names = line.removeprefix("checkpoints in ").split(": ")
+    assert Path(folder) == fitted / "checkpoints" and Path(folder).is_dir()
+    assert names.split(", ") == sorted(p.name for p in Path(folder).glob("*.ckpt"))
+    assert "last.ckpt" in names
+
+
+@pytest.mark.parametrize("argv, line", [
+    (["predict", "--ckpt_path", "unet-synth", "--data.path", "{tiny4}"],
+     r"^missing --out: the masks file to write \(\.h5\)$"),
+    (["predict", "--ckpt_path", "unet-synth"],
+     r"^missing --data.path: the dataset file \(\.h5\); --out: the masks file to write"),
+    (["predict", "--out", "{tmp}/m.h5", "--overwrite", "maybe"],
+     r"^--overwrite takes true or false, not 'maybe'$"),
+    (["fit", "--trainer.enable_progress_bar", "--trainer.max_epochs", "1"],
+     r"^--trainer.enable_progress_bar takes a value: --trainer.enable_progress_bar true or "
+     r"--trainer.enable_progress_bar false$"),
+    (["fit", "--trainer.enable_progress_bar", "yes please"],
+     r"^--trainer.enable_progress_bar takes true or false, not 'yes please'$"),
+    (["fit", "--trainer.max_epochs", "x"], r"^--trainer.max_epochs takes int, not 'x'$"),
+    (["fit", "--nope", "1"], r"^unrecognized arguments: --nope 1 \(vine train fit --help lists"),
+    (["fit", "--config", "{tmp}/none.yaml"], r"^--config: File does not exist: .*unet-quick"),
+])
+def test_lightningcli_errors_are_one_line_naming_the_option(argv, line, tiny4, tmp_path, capsys):
+    """jsonargparse's usage screens and config keys (`predict.out`) become one line."""
+    from training.cli import main
+
+    with pytest.raises(VineError) as e:
+        main([a.format(tmp=tmp_path, tiny4=tiny4) for a in argv])
+    msg = str(e.value)
+    assert "\n" not in msg and re.search(line, msg), msg
+    assert capsys.readouterr().err == ""  # no usage screen, no tip
 
 
 def test_fit_writes_best_and_last_checkpoints_and_records_split(tiny4, fitted, tmp_path):
@@ -256,8 +298,13 @@ def test_predict_from_checkpoint_writes_masks_file(tiny4, fitted, tmp_path):
     import h5py
     with h5py.File(out) as f:
         assert f.attrs["kind"] == "masks" and json.loads(f.attrs["params"])["dilate_px"] == 2
-    with pytest.raises(VineError, match="exists"):
+    with pytest.raises(VineError, match=r"exists; pass --overwrite to replace it"):
         main(["predict", "--ckpt_path", str(ckpt), "--data.path", str(tiny4), "--out", str(out)])
+    # ... and the flag it names works as written (bare, as on every other command)
+    before = out.stat().st_mtime_ns
+    assert main(["predict", "--ckpt_path", str(ckpt), "--data.path", str(tiny4), "--out", str(out),
+                 "--overwrite", "--trainer.enable_progress_bar", "false"]) == 0
+    assert out.stat().st_mtime_ns != before and masks_scan_ids(out)[0] == "scan000"
     with pytest.raises(VineError, match="no such checkpoint"):
         main(["predict", "--ckpt_path", str(tmp_path / "x.ckpt"), "--data.path", str(tiny4),
               "--out", str(tmp_path / "m2.h5")])

@@ -15,7 +15,7 @@ COMMANDS = {
     "validate": (LIGHTNING, "validation metrics of a checkpoint (--ckpt_path)"),
     "test": (LIGHTNING, "test-split metrics of a checkpoint (--ckpt_path)"),
     "predict": (LIGHTNING, "masks file from a checkpoint (--ckpt_path CKPT --data.path FILE.h5 "
-                           "--out MASKS.h5 [--dilate PX])"),
+                           "--out MASKS.h5)"),
     "compare": ("training.commands.compare",
                 "train every model x augmentation preset; table and grouped bar figure"),
 }

@@ -43,7 +43,7 @@ def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike, half: bool
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     p.add_argument("src")
     p.add_argument("dst")
     p.add_argument("--float32", action="store_true")

@@ -1,6 +1,7 @@
 """The LightningCLI of `vine train fit|validate|test|predict`, as a library: the CLI class with
-the masks-file options of predict, the checkpoints every fit keeps, and the checks that turn
-bad inputs into one `VineError` line before LightningCLI builds (and logs) a trainer.
+the masks-file options of predict, the checkpoints every fit keeps (and the line that names
+their folder), and the checks that turn bad inputs, the parser's errors included, into one
+`VineError` line before LightningCLI builds (and logs) a trainer.
 
 Used by the command (`training.commands.lightning`) and by the comparison study
 (`training.compare`), which builds the same trainer without running it.
@@ -8,11 +9,14 @@ Used by the command (`training.commands.lightning`) and by the comparison study
 
 from __future__ import annotations
 
+import contextlib
 import os
+import re
 import sys
 from pathlib import Path
 
 import torch
+from jsonargparse import ActionYesNo
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
@@ -40,19 +44,46 @@ class VineCLI(LightningCLI):
         if subcommand == "predict":
             # The masks file options; every other predict option is LightningCLI's.
             parser.add_argument("--out", type=str, required=True,
-                                help="masks file to write (.h5)")
+                                help="the masks file to write (.h5)")
             parser.add_argument("--dilate", type=float, default=0.0,
                                 help="dilation for precision cutoff in pixels (0 = off)")
-            parser.add_argument("--probabilities", type=bool, default=False,
+            # Flags as in every other vine command: a bare `--overwrite` is true (LightningCLI's
+            # own booleans take a value; `--overwrite true` is accepted too).
+            parser.add_argument("--probabilities", action=ActionYesNo, nargs="?", default=False,
                                 help="also store float16 class probabilities")
-            parser.add_argument("--overwrite", type=bool, default=False,
+            parser.add_argument("--overwrite", action=ActionYesNo, nargs="?", default=False,
                                 help="replace an existing masks file")
         return parser
+
+    def parse_arguments(self, parser, args) -> None:
+        from vinedata.atomic import check_writable
+
+        self._argv = list(args or [])
+        with one_line_errors(parser, self._argv):
+            super().parse_arguments(parser, args)
+        if self.config.get("subcommand") == "predict":
+            cfg = self.config["predict"]
+            check_writable(cfg["out"], cfg["overwrite"])  # before anything is built or logged
+
+    def _parse_ckpt_path(self) -> None:
+        # re-parses with the checkpoint's hyper-parameters: its errors are the parser's too
+        with one_line_errors(self.parser, self._argv):
+            super()._parse_ckpt_path()
 
     def before_instantiate_classes(self) -> None:
         # Two CPU threads by default: the machines this runs on are shared (set
         # VINE_TORCH_THREADS to change it); GPUs are unaffected.
         torch.set_num_threads(int(os.environ.get("VINE_TORCH_THREADS", "2")))
+
+    def after_fit(self) -> None:
+        """Say where the checkpoints went (stderr, like every progress line)."""
+        folders = dict.fromkeys(cb.dirpath for cb in self.trainer.checkpoint_callbacks
+                                if getattr(cb, "dirpath", None))
+        if not self.trainer.is_global_zero:
+            return
+        for folder in folders:
+            names = sorted(p.name for p in Path(folder).glob("*.ckpt"))
+            sys.stderr.write(f"checkpoints in {folder}: {', '.join(names) or 'none'}\n")
 
     def before_predict(self) -> None:
         from training.predict import MasksFileWriter
@@ -86,9 +117,81 @@ def run_lightning(argv: list[str], run: bool = True) -> VineCLI:
         return VineCLI(SegModule, VineDataModule, args=argv, run=run, trainer_defaults=defaults,
                        save_config_callback=SaveConfigCallback if fit else None,
                        save_config_kwargs={"overwrite": True},
-                       parser_kwargs={"prog": "vine train"}, seed_everything_default=0)
+                       parser_kwargs={"prog": "vine train", "exit_on_error": False},
+                       seed_everything_default=0)
     finally:
         sys.argv = saved
+
+
+@contextlib.contextmanager
+def one_line_errors(parser, argv: list[str]):
+    """jsonargparse's errors (a usage screen, a tip, a multi-line message naming config keys
+    such as `predict.out`) as one `VineError` line naming the command-line option."""
+    from jsonargparse import ArgumentError
+
+    try:
+        yield
+    except ArgumentError as e:
+        raise VineError(error_line(str(e), parser, argv)) from None
+
+
+def _option(key: str, sub: str | None) -> str:
+    return "--" + (key.removeprefix(sub + ".") if sub else key)
+
+
+def _action(parser, sub: str | None, option: str):
+    subs = getattr(parser, "_subcommands_action", None)
+    p = subs._name_parser_map.get(sub, parser) if subs is not None and sub else parser
+    return next((a for a in p._actions if option in a.option_strings), None)
+
+
+def _is_bool(action) -> bool:
+    return action is not None and str(action.metavar or "").startswith("{true,")
+
+
+def error_line(message: str, parser, argv: list[str]) -> str:
+    """One line for a jsonargparse error `message` about command line `argv`."""
+    sub = argv[0] if argv and argv[0] in SUBCOMMANDS else None
+    lines = [ln.strip() for ln in message.strip().splitlines() if ln.strip()]
+    first = lines[0] if lines else message
+    helps = f"(vine train {sub or ''} --help lists the options)".replace("  ", " ")
+    if m := re.match(r"the following arguments are required: (.+)", first):
+        what = []
+        for option in (_option(k.strip(), sub) for k in m.group(1).split(",")):
+            action = _action(parser, sub, option)
+            what.append(f"{option}: {action.help.rstrip('.')}" if action and action.help
+                        else option)
+        return f"missing {'; '.join(what)}"
+    if m := re.match(r"argument (--[^/\s]+)\S*: invalid \w+ value: (.*)", first):
+        option, value = m.groups()
+        if _is_bool(_action(parser, sub, option)) or "_boolean_type" in first:
+            return f"{option} takes true or false, not {value}"
+        return f"{option}: invalid value {value}"
+    if m := re.match(r'Parser key "([^"]+)":\s*(.*)', first):
+        option = _option(m.group(1), sub)
+        lines = [m.group(2)] + lines[1:] if m.group(2) else lines[1:]
+        given = re.search(r"(?:Given value|Got value): (.*)", message)
+        value = f", not {given.group(1).strip()!r}" if given else ""
+        if "<class 'bool'>" in message:
+            return f"{option} takes true or false{value}"
+        if m.group(1) == "config":
+            from training.shipped import config_names
+
+            return f"--config: {' '.join(lines)} (or a shipped config by name: " \
+                   f"{', '.join(config_names())})"
+        types = [t for t in re.findall(r"Expected a <class '([\w.]+)'>", message)
+                 if t != "NoneType"]
+        if types:
+            return f"{option} takes {' or '.join(dict.fromkeys(types))}{value}"
+        return f"{option}: {' '.join(lines) or first}"
+    if m := re.match(r"argument (--\S+): expected one argument", first):
+        option = m.group(1)
+        if _is_bool(_action(parser, sub, option)):
+            return f"{option} takes a value: {option} true or {option} false"
+        return f"{option} takes a value"
+    if first.startswith("unrecognized arguments"):
+        return f"{first} {helps}"
+    return " ".join(lines)
 
 
 def check_dataset(path: str | os.PathLike) -> None:

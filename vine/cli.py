@@ -7,11 +7,13 @@ import os
 import sys
 from typing import Sequence
 
+# group -> (module, what it is about); each group module's COMMANDS table (name -> (module,
+# one-line help)) lists its commands, and `vine --help` lists them all from those tables.
 GROUPS = {
-    "data": ("vinedata.cli", "dataset files: synth, download, convert, info, check, show, clouds, export-pw"),
-    "train": ("training.cli", "segmentation: fit, validate, test, predict (LightningCLI), compare"),
-    "skeleton": ("skeleton.cli", "skeletons: run, batch, evaluate, show"),
-    "vigor": ("skeleton.vigor.cli", "pruning-weight model: evaluate"),
+    "data": ("vinedata.cli", "dataset files"),
+    "train": ("training.cli", "segmentation models"),
+    "skeleton": ("skeleton.cli", "skeletons from point clouds"),
+    "vigor": ("skeleton.vigor.cli", "the pruning-weight model"),
     "demo": ("vine.demo", "the whole pipeline on a small synthetic set, ending in a report"),
 }
 
@@ -26,11 +28,25 @@ EXTRA = {
 USAGE = "usage: vine {" + ",".join(GROUPS) + "} ...\n"
 
 
+def commands(group: str) -> dict[str, str]:
+    """A group's commands and their one-line help, from its COMMANDS table (and EXTRA); empty
+    for a group that is one command (demo). Cheap: the group modules import no command
+    module (nor torch, open3d or h5py)."""
+    table = getattr(importlib.import_module(GROUPS[group][0]), "COMMANDS", {})
+    return {name: help_ for name, (_, help_) in {**table, **EXTRA.get(group, {})}.items()}
+
+
 def _help() -> str:
     lines = [USAGE, "vineskel: 3D skeletonization of complex grapevines for robotic pruning.\n",
-             "command groups:"]
-    lines += [f"  {name:<10}{help_}" for name, (_, help_) in GROUPS.items()]
-    lines.append("\nRun 'vine GROUP --help' for a group's commands.")
+             "commands:"]
+    for group, (_, about) in GROUPS.items():
+        cmds = commands(group)
+        if not cmds:
+            lines.append(f"  vine {group:<14}{about}")
+            continue
+        lines.append(f"  vine {group} ...  ({about})")
+        lines += [f"    {name:<15}{help_}" for name, help_ in cmds.items()]
+    lines.append("\nRun 'vine GROUP COMMAND --help' for a command's options.")
     return "\n".join(lines) + "\n"
 
 

@@ -26,7 +26,8 @@ DEFAULT_CKPT = "unet-synth"
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="vine demo", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="vine demo", description=__doc__.splitlines()[0],
+                                allow_abbrev=False)
     p.add_argument("outdir", help="folder for the data, derived files, figures and report")
     p.add_argument("--scans", type=int, default=12, help="synthetic scans (default 12)")
     p.add_argument("--seed", type=int, default=7)
@@ -40,14 +41,18 @@ def _parser() -> argparse.ArgumentParser:
                         f"(default {DEFAULT_CKPT})")
     p.add_argument("--folds", type=int, default=100, help="random 70/30 splits for vigor")
     p.add_argument("--overwrite", action="store_true", help="replace an existing demo folder's files")
+    p.add_argument("--json", action="store_true",
+                   help="print the report's stages, tables and files as JSON (the stages' own "
+                        "output goes to stderr)")
     return p
 
 
 class Runner:
     """Runs `vine` commands in-process, timing each, capturing --json output."""
 
-    def __init__(self, report: Report):
+    def __init__(self, report: Report, quiet_stdout: bool = False):
         self.report = report
+        self.quiet_stdout = quiet_stdout  # --json: what the stages print goes to stderr
 
     def __call__(self, title: str, argv: Sequence[str], *, parse_json: bool = False,
                  section: Section | None = None) -> tuple[Section, Any]:
@@ -57,7 +62,8 @@ class Runner:
         sys.stderr.write(f"\n== {title}\n$ {cmd}\n")
         out = io.StringIO()
         t0 = time.perf_counter()
-        with contextlib.redirect_stdout(out) if parse_json else contextlib.nullcontext():
+        with contextlib.redirect_stdout(out if parse_json else sys.stderr) \
+                if parse_json or self.quiet_stdout else contextlib.nullcontext():
             rc = main([str(a) for a in argv])
         dt = time.perf_counter() - t0
         if rc != 0:
@@ -86,7 +92,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"The pipeline of Schneider et al. (3D skeletonization of complex grapevines) on "
         f"{args.scans} synthetic scans (preset {args.preset}, seed {args.seed}): stereo scans "
         f"→ segmentation → fused clouds → skeletons → evaluation → pruning weight.")
-    run = Runner(report)
+    run = Runner(report, quiet_stdout=args.json)
     t_start = time.perf_counter()
 
     sec, _ = run("1. Synthetic scans", ["data", "synth", data, "--scans", args.scans, "--seed",
@@ -101,7 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                              for s in info["scans"]], caption="scans in the synthetic set"))
     first = info["scans"][0]["scan_id"]
     figdir = out / "figures" / "scan"
-    run("1. Synthetic scans", ["data", "show", data, "--scan", first, "--out", figdir], section=sec)
+    run("1. Synthetic scans", ["data", "show", data, "--scan", first, "--out", figdir, *ow], section=sec)
     _figures(sec, figdir, out)
 
     sec = report.section("2. Segmentation")
@@ -126,8 +132,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif not Path(resolve_checkpoint(ckpt)).is_file():
             raise VineError(f"demo: no checkpoint at {ckpt}; use --segmentation train or truth")
         run("2. Segmentation", ["train", "predict", "--ckpt_path", ckpt, "--data.path", data,
-                                # LightningCLI's booleans take a value
-                                "--out", masks, *(["--overwrite", "true"] if ow else [])],
+                                "--out", masks, *ow],
             section=sec)
         mask_args = ["--masks", masks]
         from vinedata.scores import mask_scores
@@ -172,7 +177,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                              for m, v in ev["summary"].items()],
                             caption=f"mean over {len(ev['scans']) // max(1, len(ev['methods']))} scans; "
                                     "IoU against the " + ("predicted" if mask_args else "true") +
-                                    " cane+cordon masks"))
+                                    " cane+cordon masks",
+                            # means of counts: one decimal (3.9 clusters, not 3.900)
+                            decimals={"clusters": 1, "true clusters": 1}))
     sec.figures.append((str((evaldir / "comparison.png").relative_to(out)),
                         "reprojection IoU and clusters per method (paper Fig. 7)"))
     for png in ev.get("overlays", [])[:4]:
@@ -184,7 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     vigdir = out / "figures" / "vigor"
     sec, vg = run("6. Pruning weight", ["vigor", "evaluate", data, "--clouds", clouds, "--skeletons",
                                         skels, *mask_args, "--folds", args.folds, "--json",
-                                        "--out", vigdir], parse_json=True)
+                                        "--out", vigdir, "--overwrite"], parse_json=True)
     rows = []
     for src, res in vg["sources"].items():
         for name, m in res["models"].items():
@@ -201,7 +208,22 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "noise; run the demo with --scans 40 for a meaningful table.")
     _figures(sec, vigdir, out)
 
-    report.intro += f" Total time {time.perf_counter() - t_start:.0f} s."
+    seconds = time.perf_counter() - t_start
+    report.intro += f" Total time {seconds:.0f} s."
     md, ht = report.write(out)
     sys.stderr.write(f"\nreport: {ht}\n        {md}\n")
+    if args.json:
+        from vinedata.cli_util import print_json
+
+        print_json(_summary(report, out, md, ht, seconds))
     return 0
+
+
+def _summary(report: Report, out: Path, md: Path, ht: Path, seconds: float) -> dict[str, Any]:
+    """The --json document: the report's stages with their commands, tables and figures."""
+    return {"out": str(out), "report_html": str(ht), "report_md": str(md), "seconds": seconds,
+            "stages": [{"title": s.title, "commands": s.command.splitlines(),
+                        "seconds": s.seconds, "text": s.text,
+                        "tables": [{"caption": t.caption, "rows": t.rows} for t in s.tables],
+                        "figures": [str(out / path) for path, _ in s.figures]}
+                       for s in report.sections]}

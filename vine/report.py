@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import html
 import math
+import numbers
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -12,18 +13,33 @@ from typing import Any, Sequence
 from vinedata.atomic import atomic_path
 
 
-def _fmt(v: Any) -> str:
-    if isinstance(v, float):
+def _fmt(v: Any, decimals: int | None = None) -> str:
+    """Counts as integers; other numbers with `decimals` places (3 by default, none from
+    1000 up); NaN and None as a dash."""
+    if v is None:
+        return "–"
+    if isinstance(v, bool):
+        return str(v)
+    if isinstance(v, numbers.Integral):
+        return str(int(v))
+    if isinstance(v, numbers.Real):
+        v = float(v)
         if math.isnan(v):
             return "–"
-        return f"{v:.3f}" if abs(v) < 1000 else f"{v:.0f}"
+        if decimals is None:
+            decimals = 3 if abs(v) < 1000 else 0
+        return f"{v:.{decimals}f}"
     return str(v)
 
 
 @dataclass
 class Table:
+    """Rows of a table; `decimals` sets the places of a column's floats (a mean of counts
+    keeps one: `3.9` clusters), every other float has three, and integers print as integers."""
+
     rows: list[dict[str, Any]]
     caption: str = ""
+    decimals: dict[str, int] = field(default_factory=dict)
 
     @property
     def columns(self) -> list[str]:
@@ -32,10 +48,13 @@ class Table:
             cols += [c for c in r if c not in cols]
         return cols
 
+    def cell(self, row: dict[str, Any], column: str) -> str:
+        return _fmt(row.get(column, ""), self.decimals.get(column))
+
     def markdown(self) -> str:
         cols = self.columns
         lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-        lines += ["| " + " | ".join(_fmt(r.get(c, "")) for c in cols) + " |" for r in self.rows]
+        lines += ["| " + " | ".join(self.cell(r, c) for c in cols) + " |" for r in self.rows]
         if self.caption:
             lines.append(f"\n*{self.caption}*")
         return "\n".join(lines)
@@ -43,7 +62,7 @@ class Table:
     def html(self) -> str:
         cols = self.columns
         head = "".join(f"<th>{html.escape(c)}</th>" for c in cols)
-        body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(r.get(c, '')))}</td>" for c in cols)
+        body = "".join("<tr>" + "".join(f"<td>{html.escape(self.cell(r, c))}</td>" for c in cols)
                        + "</tr>" for r in self.rows)
         cap = f"<caption>{html.escape(self.caption)}</caption>" if self.caption else ""
         return f"<table>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"

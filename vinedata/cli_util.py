@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
 from typing import Any, Sequence
 
@@ -42,13 +41,33 @@ def run_group(prog: str, description: str, commands: dict[str, tuple[str, str]],
 
 
 def print_json(obj: Any) -> None:
-    """Print one JSON document to stdout (numpy scalars and arrays allowed)."""
-    sys.stdout.write(json.dumps(json.loads(encode_json(obj)), indent=2) + "\n")
+    """Print one valid JSON document to stdout: numpy values allowed, paths as strings,
+    NaN and infinities as null (progress and notes go to stderr, never here)."""
+    sys.stdout.write(encode_json(obj, strict=True, indent=2) + "\n")
+    sys.stdout.flush()
 
 
 
 def add_overwrite(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace existing output files (without it, a command refuses before "
+                        "any work when one of its outputs exists)")
+
+
+def add_workers(p: argparse.ArgumentParser) -> None:
+    """`--workers K`: the per-scan process pool (vinedata.parallel), the same on every command."""
+    # checked by the library (vinedata.parallel.check_workers), as one line like every
+    # other bad value, not by argparse (whose errors repeat the usage)
+    p.add_argument("--workers", type=int, default=1, metavar="K",
+                   help="processes working on scans in parallel (default 1)")
+
+
+def add_scans(p: argparse.ArgumentParser) -> None:
+    """`--scans A:B|ID,...`: the scan selection (vinedata.scans.select_scans) of every
+    per-scan command."""
+    p.add_argument("--scans", metavar="A:B|ID,...", default=None,
+                   help="scans to process: an index range over the sorted scan ids (Python "
+                        "slice: 0:2, 5:) or comma-separated scan ids (default: all)")
 
 
 def add_json(p: argparse.ArgumentParser) -> None:

@@ -8,7 +8,13 @@ from pathlib import Path
 import numpy as np
 
 from vinedata import format as F
-from vinedata.palette import CLASS_COLOURS
+from vinedata.palette import CLASS_COLOURS, UNKNOWN_COLOUR, legend_handles
+
+# the true skeleton's colours: the palette's cane and cordon, and grey for the canes of
+# neighbouring vines (not this vine's wood)
+_CANE = CLASS_COLOURS[F.CANE] / 255.0
+_CORDON = CLASS_COLOURS[F.CORDON] / 255.0
+_NEIGHBOUR = np.array([0.55, 0.55, 0.55])
 
 
 def _plt():
@@ -20,24 +26,24 @@ def _plt():
     return plt
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig, path: Path, overwrite: bool = False) -> Path:
     from vinedata.atomic import atomic_path
 
-    with atomic_path(path, overwrite=True) as tmp:
+    with atomic_path(path, overwrite=overwrite) as tmp:
         fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
     _plt().close(fig)
     return path
 
 
 def mask_overlay(image: np.ndarray, mask: np.ndarray, alpha: float = 0.55) -> np.ndarray:
-    """Class colours blended over an RGB image (background left as it is); unlabelled (255)
-    pixels greyed."""
+    """Class colours (the palette) blended over an RGB image (background left as it is);
+    unlabelled (255) pixels greyed towards the palette's unknown colour."""
     out = image.astype(np.float32).copy()
     known = (mask != F.UNLABELLED) & (mask > 0) & (mask < len(F.CLASSES))
     col = CLASS_COLOURS[np.clip(mask, 0, len(F.CLASSES) - 1)].astype(np.float32)
     out[known] = (1 - alpha) * out[known] + alpha * col[known]
     unl = mask == F.UNLABELLED
-    out[unl] = 0.5 * out[unl] + 0.5 * 128
+    out[unl] = 0.5 * out[unl] + 0.5 * UNKNOWN_COLOUR.astype(np.float32)
     return np.clip(out, 0, 255).astype(np.uint8)
 
 
@@ -51,7 +57,16 @@ def oblique(points: np.ndarray, azimuth_deg: float = -25.0, elevation_deg: float
     return np.stack([points @ right, points @ screen_up], axis=1)
 
 
-def skeleton_figure(sk: dict[str, np.ndarray], path: Path, title: str = "") -> Path:
+def _class_legend(fig, present: set[int]) -> None:
+    """The palette's legend for the class ids drawn (255: unlabelled), below the figure."""
+    handles = legend_handles(sorted(present), unknown_label="unlabelled")
+    if handles:
+        fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.0),
+                   ncol=len(handles), fontsize=8, frameon=False)
+
+
+def skeleton_figure(sk: dict[str, np.ndarray], path: Path, title: str = "",
+                    overwrite: bool = False) -> Path:
     """The true skeleton in an oblique projection, coloured by class and vine."""
     from matplotlib.collections import LineCollection
 
@@ -61,9 +76,8 @@ def skeleton_figure(sk: dict[str, np.ndarray], path: Path, title: str = "") -> P
     segs = xy[edges]
     voff = sk.get("vine_offset", np.zeros(len(edges), np.int8))
     ecls = sk.get("edge_class", np.full(len(edges), F.CANE, np.uint8))
-    colours = np.where((ecls == F.CORDON)[:, None], [[0.15, 0.35, 0.9, 1.0]],
-                       np.where((voff == 0)[:, None], [[0.85, 0.2, 0.1, 1.0]],
-                                [[0.55, 0.55, 0.55, 0.8]]))
+    colours = np.where((ecls == F.CORDON)[:, None], [[*_CORDON, 1.0]],
+                       np.where((voff == 0)[:, None], [[*_CANE, 1.0]], [[*_NEIGHBOUR, 0.8]]))
     # line width from radius, so cordon reads thicker than canes
     widths = np.clip(sk["radius"] * 250, 0.4, 6)
     fig, ax = plt.subplots(figsize=(10, 6))
@@ -74,17 +88,28 @@ def skeleton_figure(sk: dict[str, np.ndarray], path: Path, title: str = "") -> P
     ax.set_ylabel("oblique up (m)")
     from matplotlib.lines import Line2D
 
-    ax.legend(handles=[Line2D([], [], color=(0.85, 0.2, 0.1), label="1-year canes (this vine)"),
-                       Line2D([], [], color=(0.55, 0.55, 0.55), label="neighbour canes"),
-                       Line2D([], [], color=(0.15, 0.35, 0.9), lw=3, label="trunk and cordon")],
+    ax.legend(handles=[Line2D([], [], color=_CANE, label="1-year canes (this vine)"),
+                       Line2D([], [], color=_NEIGHBOUR, label="neighbour canes"),
+                       Line2D([], [], color=_CORDON, lw=3, label="trunk and cordon")],
               loc="upper right", fontsize=8)
     ax.set_title(title or "true skeleton (oblique projection)")
-    return _save(fig, path)
+    return _save(fig, path, overwrite)
+
+
+def figure_names(scan_id: str, pairs, position: int, truth: bool) -> list[str]:
+    """The files `scan_figures` writes for a scan, in order (known before any is drawn)."""
+    return ([f"{scan_id}_left.png"] + [f"{scan_id}_{pair}_{position}.png" for pair in pairs]
+            + [f"{scan_id}_masks.png"] + ([f"{scan_id}_skeleton.png"] if truth else []))
 
 
 def scan_figures(dataset: str | os.PathLike, scan_id: str, out_dir: str | os.PathLike,
-                 position: int = 3) -> list[Path]:
-    """Write left images, mask overlays, disparity and (if known) the true skeleton."""
+                 position: int = 3, overwrite: bool = False) -> list[Path]:
+    """Write left images, mask overlays, disparity and (if known) the true skeleton.
+
+    Like every output, existing figures are refused (before anything is drawn) unless
+    `overwrite`; figures that show classes carry the palette's legend.
+    """
+    from vinedata.atomic import check_outputs
     from vinedata.errors import VineError
     from vinedata.store import VineFile
 
@@ -97,12 +122,15 @@ def scan_figures(dataset: str | os.PathLike, scan_id: str, out_dir: str | os.Pat
         raise VineError(f"--position must be in 0..{F.N_POSITIONS - 1}, got {position}")
     vf = VineFile(dataset, kind=F.KIND_DATASET)
     s = vf.scan(scan_id)
-    written: list[Path] = []
     pairs = s.pairs
     if not pairs:
         raise VineError(f"{dataset}: scan {scan_id} has no images")
+    names = [out / n for n in figure_names(scan_id, pairs, position, s.has_truth)]
+    check_outputs(names, overwrite)
     out.mkdir(parents=True, exist_ok=True)
-    # left images: all 7 positions of each pair
+    save = iter(names)
+    written: list[Path] = []
+    # left images: all 7 positions of each pair (photographs: no class colours, no legend)
     fig, axes = plt.subplots(len(pairs), F.N_POSITIONS, figsize=(2.6 * F.N_POSITIONS, 2.4 * len(pairs)),
                              squeeze=False)
     for r, pair in enumerate(pairs):
@@ -111,7 +139,7 @@ def scan_figures(dataset: str | os.PathLike, scan_id: str, out_dir: str | os.Pat
             axes[r, k].set_title(f"{pair} {k}", fontsize=8)
             axes[r, k].axis("off")
     fig.suptitle(f"{scan_id}: left images")
-    written.append(_save(fig, out / f"{scan_id}_left.png"))
+    written.append(_save(fig, next(save), overwrite))
     # one position large: left, right, masks, disparity
     for pair in pairs:
         left = s.image(pair, "left", position)
@@ -124,6 +152,7 @@ def scan_figures(dataset: str | os.PathLike, scan_id: str, out_dir: str | os.Pat
             lab = s.labels(pair, position)
             axes[1, 0].imshow(mask_overlay(left, lab))
             axes[1, 0].set_title("labels" + ("" if s.labelled(pair)[position] else " (unlabelled)"))
+            _class_legend(fig, set(np.unique(lab).tolist()) - {F.BACKGROUND})
         else:
             axes[1, 0].imshow(left)
             axes[1, 0].set_title("no labels")
@@ -134,22 +163,28 @@ def scan_figures(dataset: str | os.PathLike, scan_id: str, out_dir: str | os.Pat
             axes[1, 1].set_title("disparity (NaN white)")
         for a in axes.ravel():
             a.axis("off")
-        written.append(_save(fig, out / f"{scan_id}_{pair}_{position}.png"))
+        written.append(_save(fig, next(save), overwrite))
     # mask overlays of every labelled image
     fig, axes = plt.subplots(len(pairs), F.N_POSITIONS, figsize=(2.6 * F.N_POSITIONS, 2.4 * len(pairs)),
                              squeeze=False)
+    present: set[int] = set()
     for r, pair in enumerate(pairs):
         for k in range(F.N_POSITIONS):
             img = s.image(pair, "left", k)
-            axes[r, k].imshow(mask_overlay(img, s.labels(pair, k)) if s.has_labels(pair) else img)
+            if s.has_labels(pair):
+                lab = s.labels(pair, k)
+                present |= set(np.unique(lab).tolist())
+                img = mask_overlay(img, lab)
+            axes[r, k].imshow(img)
             axes[r, k].set_title(f"{pair} {k}", fontsize=8)
             axes[r, k].axis("off")
     fig.suptitle(f"{scan_id}: labels over the left images (grey: unlabelled)")
-    written.append(_save(fig, out / f"{scan_id}_masks.png"))
+    _class_legend(fig, present - {F.BACKGROUND})
+    written.append(_save(fig, next(save), overwrite))
     if s.has_truth:
         sk = s.truth_skeleton()
         attrs = s.attrs
         title = (f"{scan_id}: true skeleton, vigor {float(attrs.get('vigor', np.nan)):.2f}, "
                  f"pruning weight {s.pruning_weight_kg:.2f} kg")
-        written.append(skeleton_figure(sk, out / f"{scan_id}_skeleton.png", title))
+        written.append(skeleton_figure(sk, next(save), title, overwrite))
     return written

@@ -41,6 +41,8 @@ vine, z up, origin on the ground at the vine's post.
 from __future__ import annotations
 
 import json
+import math
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -227,8 +229,16 @@ def labelled_flags(mask: np.ndarray) -> np.ndarray:
     return (mask != UNLABELLED).reshape(mask.shape[0], -1).any(axis=1)
 
 
-def encode_json(obj: Any) -> str:
-    return json.dumps(obj, sort_keys=True, default=_json_default)
+def encode_json(obj: Any, *, strict: bool = False, indent: int | None = None) -> str:
+    """JSON text of `obj`: numpy scalars and arrays as numbers and lists, paths as strings.
+
+    `strict` gives a document every JSON reader accepts (what `--json` prints): NaN and
+    infinities become null. Without it they stay NaN, which Python's json reads back, so
+    parameters stored in a file keep their NaN.
+    """
+    if strict:
+        return json.dumps(_strict(obj), sort_keys=True, indent=indent, allow_nan=False)
+    return json.dumps(obj, sort_keys=True, default=_json_default, indent=indent)
 
 
 def _json_default(o: Any) -> Any:
@@ -236,7 +246,25 @@ def _json_default(o: Any) -> Any:
         return o.item()
     if isinstance(o, np.ndarray):
         return o.tolist()
+    if isinstance(o, os.PathLike):
+        return os.fspath(o)
+    if isinstance(o, (set, frozenset)):
+        return sorted(o, key=str)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _strict(o: Any) -> Any:
+    """`o` as plain JSON values, non-finite floats as None."""
+    if isinstance(o, dict):
+        return {(k if isinstance(k, (str, int, float, bool)) or k is None else
+                 str(_strict(k))): _strict(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_strict(v) for v in o]
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, (str, int, bool)) or o is None:
+        return o
+    return _strict(_json_default(o))
 
 
 # Derived-file paths (clouds and skeletons files), next to the dataset-file ones above.
@@ -280,6 +308,7 @@ E_POINT_CLASSES = "point_classes"
 E_FEATURES = "features"
 E_SKELETON = "skeleton"
 A_CLOUDS = "clouds"
+A_CLOUDS_SHA256 = "clouds_sha256"  # skeletons files: the clouds file they were computed from
 A_SKELETONS = "skeletons"
 A_FEATURE_NAMES = "feature_names"
 A_N_POINTS = "n_points"

@@ -58,6 +58,15 @@ def check_stop() -> None:
         raise KeyboardInterrupt
 
 
+def check_workers(workers: int) -> int:
+    """Refuse a pool size below 1 before any work (the one `--workers` check)."""
+    from vinedata.errors import VineError
+
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        raise VineError(f"--workers must be >= 1, got {workers}")
+    return workers
+
+
 def _exit_with_parent(parent: int) -> None:
     import time
 
@@ -114,4 +123,4 @@ def map_jobs(fn: Callable[[J], R], jobs: Sequence[J], workers: int, *,
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-__all__ = ["map_jobs", "install_interrupt_handlers", "check_stop"]
+__all__ = ["map_jobs", "install_interrupt_handlers", "check_stop", "check_workers"]

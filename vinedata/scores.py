@@ -70,8 +70,10 @@ def mask_scores(dataset_path: str | os.PathLike, masks_path: str | os.PathLike) 
     the macro mean, as in training's metrics.
     """
     from vinedata.masks import masks_scan_ids, read_masks
+    from vinedata.provenance import check_derived_of
     from vinedata.store import VineFile
 
+    check_derived_of(masks_path, dataset_path)  # another dataset's masks score nonsense
     n = len(F.CLASSES)
     conf = np.zeros((n, n), np.int64)
     with VineFile(dataset_path) as vf:

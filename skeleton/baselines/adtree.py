@@ -11,23 +11,30 @@ criticises (§V-A), since neighbouring vines' canes get joined to this vine's co
 
 This is "AdTree-style": it follows the published steps, not AdTree's C++ code, and leaves
 out the Hermite smoothing and leaf generation, which do not change the evaluated geometry.
+One step is adapted to vines: the root and the trunk radius come from the trunk
+(`find_trunk`), not from the lowest points, which on a vine are drooping cane tips.
 """
 
 from __future__ import annotations
 
+import math
+import warnings
+
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
-from vinedata.geometry import clean_points
+from vinedata.geometry import clean_points, voxel_centroids
 
 from skeleton.baselines import subsample
 from skeleton.model import Skeleton
 from skeleton.skeletonizer import Skeletonizer
 
 __all__ = ["AdTreeSkeletonizer", "delaunay_graph", "shortest_path_tree", "subtree_lengths",
-           "keep_main_skeleton", "merge_collapsed_edges", "centralize_points", "trunk_radius", "allometric_radii"]
+           "keep_main_skeleton", "merge_collapsed_edges", "centralize_points", "circle_fit",
+           "trunk_slices", "find_trunk", "root_cylinder_radius", "allometric_radii",
+           "TRUNK_MIN_RADIUS_M"]
 
 
 def delaunay_graph(points: np.ndarray) -> sp.csr_matrix:
@@ -202,13 +209,112 @@ def centralize_points(points: np.ndarray, root: int, r_trunk: float,
     return out
 
 
-def trunk_radius(points: np.ndarray, height_fraction: float) -> float:
-    """AdTree's initial trunk radius: half the XY extent of the lowest slice of points."""
+# A vine's trunk is 15-40 mm in radius, its canes 2-6 mm: a "trunk" thinner than this is a
+# cane, and the cloud holds no trunk (a cloud of canes alone).
+TRUNK_MIN_RADIUS_M = 0.008
+
+
+def circle_fit(xy: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Algebraic (Kasa) least-squares circle through 2-D points: centre, radius, RMS residual."""
+    xy = np.asarray(xy, np.float64)
+    (d, e, f), *_ = np.linalg.lstsq(np.c_[xy, np.ones(len(xy))], -(xy ** 2).sum(1), rcond=None)
+    centre = -0.5 * np.array([d, e])
+    r2 = float(centre @ centre - f)
+    if r2 <= 0:
+        return centre, math.nan, math.inf
+    r = math.sqrt(r2)
+    return centre, r, float(np.sqrt(np.mean((np.linalg.norm(xy - centre, axis=1) - r) ** 2)))
+
+
+def trunk_slices(points: np.ndarray, slice_m: float, link_m: float = 0.012,
+                 min_points: int = 10) -> list[tuple[int, np.ndarray, float, np.ndarray]]:
+    """Round cross-sections of horizontal slices: (slice index, centre, radius, member indices).
+
+    Each slice is split into connected pieces (points within `link_m`); a piece counts when
+    a circle fits its x-y footprint (RMS under a fifth of the radius) and the circle is as
+    wide as the piece (radius 0.3-0.8 of its extent: a half circle, which is what a camera
+    sees of a stem, spans 2r). A cane's slice is too small to fit, a horizontal cordon's is
+    a long strip, a curtain of hanging canes a scatter of small pieces: none of them fits.
+    """
     z = points[:, 2]
-    h = z.max() - z.min()
-    low = points[z - z.min() <= height_fraction * h]
-    ext = low[:, :2].max(0) - low[:, :2].min(0)
-    return float(max(ext.max() / 2.0, 1e-4))
+    k = np.floor((z - z.min()) / slice_m).astype(np.int64)
+    out = []
+    order = np.argsort(k, kind="stable")
+    bounds = np.flatnonzero(np.diff(k[order])) + 1
+    for idx in np.split(order, bounds):
+        if len(idx) < min_points:
+            continue
+        pairs = cKDTree(points[idx]).query_pairs(link_m, output_type="ndarray")
+        g = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
+                          shape=(len(idx), len(idx)))
+        _, label = connected_components(g, directed=False)
+        for lab in np.unique(label):
+            mem = idx[label == lab]
+            if len(mem) < min_points:
+                continue
+            xy = points[mem, :2]
+            extent = float((xy.max(0) - xy.min(0)).max())
+            centre, r, rms = circle_fit(xy)
+            if math.isfinite(r) and 0.3 * extent <= r <= 0.8 * extent and rms < 0.2 * r:
+                out.append((int(k[mem[0]]), centre, r, mem))
+    return out
+
+
+def find_trunk(points: np.ndarray, slice_m: float = 0.03, min_length_m: float = 0.12,
+               voxel_m: float = 0.004) -> tuple[np.ndarray, float] | None:
+    """The trunk: the thickest vertical column of round slices; its base point and radius.
+
+    AdTree roots a tree at its lowest point and reads the trunk radius from the lowest
+    slice. A vine's lowest points are the tips of canes drooping below the part of the
+    trunk the cameras see (a 2 % slice held tips spread over 0.9 m on one scan, a single
+    cane on another), so the root and radius come from the trunk itself instead: round
+    slices stacked over at least `min_length_m` (centres within a radius plus a slice of
+    each other, radii within a factor 1.6), the column with the largest summed radius
+    (the largest visible stem area). Its radius is the median of its slices' circles,
+    its base the lowest point of its lowest slice. None when no such column exists.
+    """
+    p = voxel_centroids(points, voxel_m)[0] if voxel_m > 0 else np.asarray(points)
+    fits = trunk_slices(p, slice_m)
+    if not fits:
+        return None
+    n = len(fits)
+    ii, jj = [], []
+    for a in range(n):
+        for b in range(n):
+            gap = fits[b][0] - fits[a][0]
+            if 1 <= gap <= 3:
+                ra, rb = fits[a][2], fits[b][2]
+                near = np.linalg.norm(fits[a][1] - fits[b][1]) < max(ra, rb) + gap * slice_m
+                if near and max(ra, rb) / min(ra, rb) < 1.6:
+                    ii.append(a)
+                    jj.append(b)
+    g = sp.coo_matrix((np.ones(len(ii)), (ii, jj)), shape=(n, n))
+    _, label = connected_components(g, directed=False)
+    best, best_score = None, 0.0
+    for lab in np.unique(label):
+        col = [fits[i] for i in np.flatnonzero(label == lab)]
+        ks = [f[0] for f in col]
+        if (max(ks) - min(ks) + 1) * slice_m < min_length_m:
+            continue
+        score = sum(f[2] for f in col)
+        if score > best_score:
+            best, best_score = col, score
+    if best is None:
+        return None
+    low = min(best, key=lambda f: f[0])[3]
+    base = p[low[np.argmin(p[low, 2])]]
+    return np.asarray(base, np.float64), float(np.median([f[2] for f in best]))
+
+
+def root_cylinder_radius(points: np.ndarray, root: int, reach_m: float = 0.03) -> float:
+    """Radius of a cylinder fitted to the root's neighbourhood (axis: its principal direction)."""
+    nb = points[np.linalg.norm(points - points[root], axis=1) < reach_m]
+    if len(nb) < 8:
+        return 1e-3
+    c = nb - nb.mean(0)
+    _, v = np.linalg.eigh(c.T @ c)
+    r = circle_fit(np.c_[c @ v[:, 0], c @ v[:, 1]])[1]
+    return float(r) if math.isfinite(r) and r < reach_m else 1e-3
 
 
 class AdTreeSkeletonizer(Skeletonizer):
@@ -223,35 +329,53 @@ class AdTreeSkeletonizer(Skeletonizer):
         cos_max_angle: siblings closer in direction than this cosine may be fused (0.9,
             i.e. about 25 degrees, AdTree's value).
         exponent: allometric exponent of the radius in the subtree length (1.1).
-        trunk_height_fraction: points within this fraction of the height above the lowest
-            point give the trunk radius (0.02, AdTree's value).
+        trunk_slice_m: height of the horizontal slices the trunk is found in (30 mm).
+        trunk_min_length_m: the trunk is a column of round slices at least this tall
+            (120 mm); `find_trunk` says why the root is not AdTree's lowest point.
         seed: for the random cap.
     """
 
     method = "adtree"
-    positive = ("max_points",)
+    positive = ("max_points", "trunk_slice_m")
 
     def __init__(self, voxel_m: float = 0.01, max_points: int = 15000,
                  subtree_ratio: float = 0.019, cos_max_angle: float = 0.9,
-                 exponent: float = 1.1, trunk_height_fraction: float = 0.02, seed: int = 0):
+                 exponent: float = 1.1, trunk_slice_m: float = 0.03,
+                 trunk_min_length_m: float = 0.12, seed: int = 0):
         self.voxel_m = voxel_m
         self.max_points = max_points
         self.subtree_ratio = subtree_ratio
         self.cos_max_angle = cos_max_angle
         self.exponent = exponent
-        self.trunk_height_fraction = trunk_height_fraction
+        self.trunk_slice_m = trunk_slice_m
+        self.trunk_min_length_m = trunk_min_length_m
         self.seed = seed
 
     def run(self, points) -> Skeleton:
-        """Delaunay graph, shortest-path tree from the lowest point, simplify, allometric radii."""
+        """Delaunay graph, shortest-path tree from the trunk's base, simplify, allometric radii."""
         self.check_params()
         params = self.recorded_params()
-        p = np.asarray(clean_points(points), np.float64)
-        p = subsample(p, self.voxel_m, self.max_points, self.seed)
+        full = np.asarray(clean_points(points), np.float64)
+        p = subsample(full, self.voxel_m, self.max_points, self.seed)
         if len(p) < 5:
             return Skeleton.empty(params)
-        r_trunk = trunk_radius(p, self.trunk_height_fraction)
-        root = int(np.argmin(p[:, 2]))
+        # the trunk is measured on the full cloud: 10 mm voxels leave a stem a few points wide
+        trunk = find_trunk(full, self.trunk_slice_m, self.trunk_min_length_m)
+        if trunk is not None:
+            base, r_trunk = trunk
+            root = int(np.argmin(np.linalg.norm(p - base, axis=1)))
+            if r_trunk < TRUNK_MIN_RADIUS_M:
+                warnings.warn(f"adtree: no trunk in the cloud (its thickest vertical stem is "
+                              f"{r_trunk * 1000:.1f} mm, a cane): radii scale down from it "
+                              "(give cane and cordon points)", RuntimeWarning, stacklevel=2)
+        else:
+            root = int(np.argmin(p[:, 2]))
+            r_trunk = root_cylinder_radius(full, int(np.argmin(full[:, 2])))
+            warnings.warn("adtree: no trunk in the cloud (no round vertical part "
+                          f"{self.trunk_min_length_m * 1000:.0f} mm tall): rooted at the lowest "
+                          f"point, trunk radius {r_trunk * 1000:.1f} mm fitted there; radii "
+                          "scale down from it (give cane and cordon points)", RuntimeWarning,
+                          stacklevel=2)
         # The graph is built on the original points; its vertices move to the centralized
         # positions (as in AdTree's build_delaunay).
         graph = delaunay_graph(p)
@@ -268,4 +392,5 @@ class AdTreeSkeletonizer(Skeletonizer):
         remap[used] = np.arange(len(used))
         edges = np.stack([remap[par[child]], remap[child]], 1)
         params["trunk_radius_m"] = r_trunk
+        params["trunk_found"] = trunk is not None and r_trunk >= TRUNK_MIN_RADIUS_M
         return Skeleton.from_graph(pts[used], edges, [radius[int(c)] for c in child], params)

@@ -4,14 +4,18 @@ A scan's skeleton input is its cane and cordon points. Scans run in a pool of
 `--workers` processes; the main process alone writes, into a temporary file renamed into
 place at the end. `--append` adds a method to an existing skeletons file made from the
 same clouds file (copied, extended, renamed: the original is never half-written).
+
+Provenance: like every derived file, the skeletons file records its dataset (path and
+sha256, as the clouds file records them), so `vinedata.provenance.check_derived_of` can
+refuse it beside another dataset; it also records the clouds file and its sha256.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from vinedata.cli_util import add_json, add_overwrite, print_json
-from vinedata.parallel import map_jobs
+from vinedata.cli_util import add_json, add_overwrite, add_scans, add_workers, print_json
+from vinedata.parallel import check_workers, map_jobs
 
 from skeleton.commands._common import add_method_args
 
@@ -22,8 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_method_args(p)
     p.add_argument("--name", help="group name to store under (default: the method, or "
                                   "graph-nocycles with --no-close-cycles)")
-    p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-    p.add_argument("--scans", help="A:B (index range) or ID[,ID...] (default: all scans)")
+    add_workers(p)
+    add_scans(p)
     p.add_argument("--append", action="store_true",
                    help="add this method to an existing skeletons file of the same clouds file")
     add_overwrite(p)
@@ -62,12 +66,11 @@ def run(args: argparse.Namespace) -> int:
     from vinedata.errors import VineError
     from vinedata.store import atomic_h5, open_h5, write_root_attrs
 
-    from skeleton.io import KIND, open_skeletons, write_skeleton_group
+    from skeleton.io import KIND, open_skeletons, recorded_clouds_sha256, write_skeleton_group
     from skeleton.commands._common import group_name, make_method, method_params
 
     clouds, out = Path(args.clouds), Path(args.out)
-    if args.workers < 1:
-        raise VineError(f"--workers must be at least 1, got {args.workers}")
+    check_workers(args.workers)
     params = method_params(args)
     make_method(args.method, params)  # bad parameter names fail before any work
     name = args.name or group_name(args.method, params)
@@ -81,9 +84,10 @@ def run(args: argparse.Namespace) -> int:
         if not out.exists():
             raise VineError(f"{out}: --append needs an existing skeletons file")
         with open_skeletons(out) as f:
-            if f.attrs.get(F.A_DATASET_SHA256) != digest:
+            if recorded_clouds_sha256(f) != digest:
                 raise VineError(f"{out}: made from a different clouds file "
-                                f"({f.attrs.get(F.A_DATASET, '?')}), not {clouds}")
+                                f"({f.attrs.get(F.A_CLOUDS, f.attrs.get(F.A_DATASET, '?'))}), "
+                                f"not {clouds}")
             clash = [s for s in ids if F.skeleton_path(s, name) in f]
         if clash and not args.overwrite:
             raise VineError(f"{out}: scan {clash[0]} already has a {name!r} skeleton; "
@@ -92,6 +96,8 @@ def run(args: argparse.Namespace) -> int:
         check_writable(out, args.overwrite)
     with open_h5(clouds) as cf:
         source = str(cf.attrs.get(F.A_SOURCE, ""))
+        dataset = str(cf.attrs.get(F.A_DATASET, ""))
+        dataset_sha256 = str(cf.attrs.get(F.A_DATASET_SHA256, ""))
     jobs = [(str(clouds), sid, args.method, params) for sid in ids]
     rows = []
     with atomic_h5(out, overwrite=args.overwrite, append=args.append) as f:
@@ -99,8 +105,9 @@ def run(args: argparse.Namespace) -> int:
         record.setdefault("methods", {})[name] = {"method": args.method, "params": params,
                                                   "scans": ids}
         write_root_attrs(f, source=source, params=record, created_by="vine skeleton batch",
-                         extra={F.A_KIND: KIND, F.A_DATASET: str(clouds),
-                                F.A_DATASET_SHA256: digest})
+                         extra={F.A_KIND: KIND, F.A_DATASET: dataset,
+                                F.A_DATASET_SHA256: dataset_sha256, F.A_CLOUDS: str(clouds),
+                                F.A_CLOUDS_SHA256: digest})
         for sid, sk, n, sec, warns in progress(map_jobs(scan_job, jobs, args.workers), total=len(jobs),
                                                desc=f"skeletons ({name})", unit="scan"):
             if F.skeleton_path(sid, name) in f:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from vinedata.cli_util import add_json, add_overwrite, print_json
+from vinedata.cli_util import add_json, add_overwrite, add_scans, add_workers, print_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -19,8 +19,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", default="graph,graph-nocycles,laplacian,adtree",
                    help="comma-separated: graph, graph-nocycles, laplacian, adtree, truth "
                         "(default: the first four)")
-    p.add_argument("--scans", default=None,
-                   help="A:B (indices into the sorted scan ids) or a comma list of scan ids")
+    add_scans(p)
+    add_workers(p)
     p.add_argument("--out", default=None,
                    help="folder for evaluation.json, per_scan.csv, per_image.csv, "
                         "comparison.png and overlays/")
@@ -40,10 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from vinedata.atomic import check_writable
     from vinedata.errors import VineError
 
-    from skeleton.evaluate.runner import evaluate, format_table, output_names, parse_methods, write_outputs
+    from skeleton.evaluate.runner import evaluate, format_table, parse_methods, write_outputs
 
     methods = parse_methods(args.methods)
     for path, what in ((args.dataset, "dataset"), (args.clouds, "clouds"), (args.masks, "masks"),
@@ -58,13 +57,11 @@ def run(args: argparse.Namespace) -> int:
             raise VineError(f"--out {out}: exists and is not a folder")
         if not out.parent.is_dir():
             raise VineError(f"--out {out}: parent folder {out.parent} does not exist")
-        # Refuse before the long work, not after it.
-        for p in output_names(out):
-            if p.exists():
-                check_writable(p, args.overwrite)
+    # existing outputs in --out are refused there, before the long work
     ev = evaluate(args.dataset, args.clouds, methods, masks_path=args.masks, scans=args.scans,
                   out_dir=args.out, n_overlays=args.overlays if args.out else 0,
-                  poses=args.poses, overwrite=args.overwrite, skeletons_path=args.skeletons)
+                  poses=args.poses, overwrite=args.overwrite, skeletons_path=args.skeletons,
+                  workers=args.workers)
     written = write_outputs(ev, args.out, overwrite=args.overwrite) if args.out else {}
     if args.json:
         doc = ev.as_dict()

@@ -14,6 +14,7 @@ the same way: the ceiling the masks allow).
 from __future__ import annotations
 
 import csv
+import glob
 import io
 import json
 import math
@@ -76,7 +77,7 @@ def evaluate(dataset_path, clouds_path, methods: Sequence[str] = DEFAULT_METHODS
              masks_path=None, scans: str | None = None, out_dir=None, n_overlays: int = 1,
              mask_classes: Sequence[int] = DEFAULT_MASK_CLASSES, method_params=None,
              poses: str = "refined", show_progress: bool = True,
-             overwrite: bool = False, skeletons_path=None) -> Evaluation:
+             overwrite: bool = False, skeletons_path=None, workers: int = 1) -> Evaluation:
     """Run and score every method on every selected scan; optionally write overlays.
 
     `poses`: the cameras skeletons are rendered with: "refined" (the clouds file's, which
@@ -84,82 +85,73 @@ def evaluate(dataset_path, clouds_path, methods: Sequence[str] = DEFAULT_METHODS
     (synthetic true poses: isolates skeleton error from registration error).
     `skeletons_path`: a skeletons file (`vine skeleton batch`); methods stored there for a
     scan are read instead of run again (their seconds are then NaN).
+    `out_dir`: every output there (tables, figure, overlays of the chosen scans and
+    methods) is refused before any work if it exists, unless `overwrite`.
+    Scans run in `workers` processes (`vinedata.parallel.map_jobs`).
     """
+    from vinedata.atomic import check_outputs
+    from vinedata.clouds.file import cloud_scan_ids
+    from vinedata.parallel import map_jobs
     from vinedata.progress import progress
-    from vinedata.clouds.file import check_clouds_of, cloud_scan_ids, load_scan_cloud
+    from vinedata.provenance import check_derived_of
     from vinedata.store import VineFile
 
+    from vinedata.parallel import check_workers
+
+    check_workers(workers)
     methods = parse_methods(methods)
     if poses not in POSE_SOURCES:
         raise VineError(f"poses must be one of {', '.join(POSE_SOURCES)}, got {poses!r}")
     method_params = method_params or {}
+    # bad parameter names fail here, before any work
     runners = {m: get_method(m, **method_params.get(m, {})) for m in methods if m != TRUTH}
+    with VineFile(dataset_path, kind="dataset") as ds:
+        dataset_ids = set(ds.scan_ids)
+    cloud_ids = cloud_scan_ids(clouds_path)
+    # files of another dataset share its scan ids: scores against the wrong scans otherwise
+    check_derived_of(clouds_path, dataset_path)
     stored: dict[str, list[str]] = {}
     if skeletons_path is not None:
-        from skeleton.io import skeleton_methods
+        from skeleton.io import check_skeletons_of, skeleton_methods
 
         stored = skeleton_methods(skeletons_path)
-    ds = VineFile(dataset_path, kind="dataset")
-    cloud_ids = cloud_scan_ids(clouds_path)
-    check_clouds_of(clouds_path, dataset_path)  # scores against the wrong scans otherwise
+        check_skeletons_of(skeletons_path, dataset_path, clouds_path)
     chosen = select_scans(cloud_ids, scans, where=str(clouds_path))
-    missing = [s for s in chosen if s not in ds.scan_ids]
+    missing = [s for s in chosen if s not in dataset_ids]
     if missing:
         raise VineError(f"{clouds_path}: scan {missing[0]!r} is not in {dataset_path}")
     if masks_path is not None:
         from vinedata.masks import masks_scan_ids
 
         have = set(masks_scan_ids(masks_path))
+        check_derived_of(masks_path, dataset_path)
         lacking = [s for s in chosen if s not in have]
         if lacking:
             raise VineError(f"{masks_path}: no masks for scan {lacking[0]!r}")
     overlay_dir = None
-    if out_dir is not None and n_overlays > 0:
-        overlay_dir = Path(out_dir) / "overlays"
-        overlay_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir is not None:
+        old = []
+        if n_overlays > 0:
+            overlay_dir = Path(out_dir) / "overlays"
+            old = [p for s in chosen for m in methods
+                   for p in sorted(overlay_dir.glob(f"{glob.escape(s)}_{glob.escape(m)}_*.png"))]
+        check_outputs([*output_names(out_dir), *old], overwrite)
+        if overlay_dir is not None:
+            overlay_dir.mkdir(parents=True, exist_ok=True)
 
+    jobs = [ScanJob(str(dataset_path), str(clouds_path), sid, methods, method_params,
+                    None if masks_path is None else str(masks_path), tuple(mask_classes), poses,
+                    None if skeletons_path is None else str(skeletons_path),
+                    tuple(m for m in methods if m in stored.get(sid, ())),
+                    None if overlay_dir is None else str(overlay_dir), n_overlays, overwrite)
+            for sid in chosen]
     rows, images, overlays = [], [], []
-    bar = progress(total=len(chosen) * len(methods), desc="evaluate", unit="run",
-                   disable=not show_progress)
-    for sid in chosen:
-        scan = ds.scan(sid)
-        cloud = load_scan_cloud(clouds_path, sid)
-        points = _skeleton_input(cloud)
-        views = list(scan_views(scan, poses=_poses(scan, cloud, poses), masks_path=masks_path,
-                                mask_classes=mask_classes, with_images=overlay_dir is not None))
-        truth_arrays = scan.truth_skeleton() if scan.has_truth else None
-        truth = truth_to_skeleton(truth_arrays) if truth_arrays is not None else None
-        for m in methods:
-            bar.set_postfix_str(f"{sid} {m}")
-            t0 = time.perf_counter()
-            if m == TRUTH:
-                if truth is None:
-                    bar.update(1)
-                    continue
-                skel = truth
-            elif m in stored.get(sid, ()):
-                from skeleton.io import load_batch_skeleton
-
-                skel = load_batch_skeleton(skeletons_path, sid, m)
-            else:
-                skel = runners[m].run(points) if len(points) else Skeleton.empty()
-            seconds = math.nan if m in stored.get(sid, ()) else time.perf_counter() - t0
-            rep = reprojection_iou(skel, views)
-            row = {"scan": sid, "method": m, "iou": rep.iou, "mean_image_iou": rep.mean_image_iou,
-                   "clusters": skel.n_clusters, "segments": int(len(skel.edges)),
-                   "length_m": skel.length_m, "seconds": seconds, "n_points": int(len(points)),
-                   "n_images": len(views),
-                   "median_radius_mm": float(np.median(skel.radius) * 1000) if len(skel.radius) else math.nan}
-            if truth is not None:
-                row.update(ground_truth_metrics(skel, truth, cloud=points,
-                                                edge_class=truth_arrays.get("edge_class")).as_dict())
-            rows.append(row)
-            images.extend({"scan": sid, "method": m, **r} for r in rep.per_image)
-            if overlay_dir is not None:
-                overlays.extend(_write_overlays(overlay_dir, sid, m, skel, views, n_overlays, overwrite))
-            bar.update(1)
-    bar.close()
-    ds.close()
+    for r, im, ov in progress(map_jobs(evaluate_scan, jobs, workers), total=len(jobs),
+                              desc=f"evaluate ({len(methods)} methods)", unit="scan",
+                              disable=not show_progress):
+        rows.extend(r)
+        images.extend(im)
+        overlays.extend(ov)
     params = {"dataset": str(dataset_path), "clouds": str(clouds_path),
               "masks": None if masks_path is None else str(masks_path),
               "mask_classes": [F.CLASSES[c] for c in mask_classes], "scans": chosen,
@@ -167,6 +159,72 @@ def evaluate(dataset_path, clouds_path, methods: Sequence[str] = DEFAULT_METHODS
               "method_params": {m: r.get_params() for m, r in runners.items()}}
     return Evaluation(rows=rows, images=images, summary=summarize(rows, methods),
                       methods=methods, params=params, overlays=overlays)
+
+
+@dataclass(frozen=True)
+class ScanJob:
+    """Everything one worker needs to evaluate one scan (plain values: it is pickled)."""
+
+    dataset: str
+    clouds: str
+    scan_id: str
+    methods: list[str]
+    method_params: dict
+    masks: str | None
+    mask_classes: tuple[int, ...]
+    poses: str
+    skeletons: str | None
+    stored: tuple[str, ...]  # methods read from `skeletons` for this scan
+    overlay_dir: str | None
+    n_overlays: int
+    overwrite: bool
+
+
+def evaluate_scan(job: ScanJob) -> tuple[list[dict], list[dict], list[str]]:
+    """Rows, per-image rows and overlay paths of every method on one scan (a worker's job)."""
+    from vinedata.clouds.file import load_scan_cloud
+    from vinedata.store import VineFile
+
+    sid = job.scan_id
+    rows, images, overlays = [], [], []
+    with VineFile(job.dataset, kind="dataset") as ds:
+        scan = ds.scan(sid)
+        cloud = load_scan_cloud(job.clouds, sid)
+        points = _skeleton_input(cloud)
+        views = list(scan_views(scan, poses=_poses(scan, cloud, job.poses), masks_path=job.masks,
+                                mask_classes=job.mask_classes,
+                                with_images=job.overlay_dir is not None))
+        truth_arrays = scan.truth_skeleton() if scan.has_truth else None
+    truth = truth_to_skeleton(truth_arrays) if truth_arrays is not None else None
+    for m in job.methods:
+        t0 = time.perf_counter()
+        if m == TRUTH:
+            if truth is None:
+                continue
+            skel = truth
+        elif m in job.stored:
+            from skeleton.io import load_batch_skeleton
+
+            skel = load_batch_skeleton(job.skeletons, sid, m)
+        else:
+            runner = get_method(m, **job.method_params.get(m, {}))
+            skel = runner.run(points) if len(points) else Skeleton.empty()
+        seconds = math.nan if m in job.stored else time.perf_counter() - t0
+        rep = reprojection_iou(skel, views)
+        row = {"scan": sid, "method": m, "iou": rep.iou, "mean_image_iou": rep.mean_image_iou,
+               "clusters": skel.n_clusters, "segments": int(len(skel.edges)),
+               "length_m": skel.length_m, "seconds": seconds, "n_points": int(len(points)),
+               "n_images": len(views),
+               "median_radius_mm": float(np.median(skel.radius) * 1000) if len(skel.radius) else math.nan}
+        if truth is not None:
+            row.update(ground_truth_metrics(skel, truth, cloud=points,
+                                            edge_class=truth_arrays.get("edge_class")).as_dict())
+        rows.append(row)
+        images.extend({"scan": sid, "method": m, **r} for r in rep.per_image)
+        if job.overlay_dir is not None:
+            overlays.extend(_write_overlays(Path(job.overlay_dir), sid, m, skel, views,
+                                            job.n_overlays, job.overwrite))
+    return rows, images, overlays
 
 
 POSE_SOURCES = ("refined", "initial", "truth")
@@ -188,12 +246,14 @@ def _write_overlays(folder: Path, sid: str, method: str, skel: Skeleton, views, 
     """Fig. 6-style PNGs for the `n` views of a scan with the most cane pixels."""
     import cv2
 
+    from skeleton.figures import overlay_legend
+
     order = sorted(range(len(views)), key=lambda i: -int(views[i].cane.sum()))[:n]
     out = []
     for i in order:
         v = views[i]
         model = render_skeleton(skel, v.K, v.pose, v.shape)
-        rgb = overlay(v.image, model, v.cane, v.valid)
+        rgb = overlay_legend(overlay(v.image, model, v.cane, v.valid))
         ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         path = folder / f"{sid}_{method}_{v.pair}{v.pos}.png"
         with atomic_path(path, overwrite=overwrite) as tmp:
@@ -259,29 +319,41 @@ def format_table(ev: Evaluation, per_scan: bool = True) -> str:
 
 
 def plot_comparison(ev: Evaluation, path, overwrite: bool = False) -> Path:
-    """Fig. 7-style PNG: per-scan IoU and cluster count per method (box + points)."""
+    """Fig. 7-style PNG: per-scan IoU and cluster count per method (box + points).
+
+    Each method has its colour of `skeleton.figures.METHOD_COLOURS`, named in the legend.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from skeleton.figures import method_colour, method_legend
+
     methods = [m for m in ev.methods if ev.summary[m]["scans"]]
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.9))
     for ax, key, label in ((axes[0], "iou", "reprojection IoU"), (axes[1], "clusters", "clusters")):
         data = [[r[key] for r in ev.rows if r["method"] == m and math.isfinite(r[key])]
                 for m in methods]
-        ax.boxplot(data, showfliers=False)
+        box = ax.boxplot(data, showfliers=False, patch_artist=True)
+        for patch, m in zip(box["boxes"], methods):
+            patch.set_facecolor(method_colour(m))
+            patch.set_alpha(0.45)
         ax.set_xticks(range(1, len(methods) + 1), methods)
         rng = np.random.default_rng(0)
-        for i, d in enumerate(data, 1):
-            ax.scatter(i + rng.uniform(-0.12, 0.12, len(d)), d, s=10, alpha=0.6, color="k")
+        for i, (d, m) in enumerate(zip(data, methods), 1):
+            ax.scatter(i + rng.uniform(-0.12, 0.12, len(d)), d, s=12, alpha=0.8,
+                       color=method_colour(m), edgecolors="k", linewidths=0.3)
         if key == "clusters" and any(max(d, default=0) > 30 for d in data):
             ax.set_yscale("log")
         ax.set_ylabel(label)
         ax.tick_params(axis="x", labelrotation=20)
         ax.grid(axis="y", alpha=0.3)
     n = max(ev.summary[m]["scans"] for m in methods) if methods else 0
-    fig.suptitle(f"Skeletons across methods ({n} scans)")
+    axes[0].set_ylim(0, 1)
+    if methods:
+        axes[1].legend(handles=method_legend(methods), fontsize=7, loc="best")
+    fig.suptitle(f"Skeletons across methods ({n} scans; a dot per scan)")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=130)

@@ -20,7 +20,7 @@ class PruningWeightDataset:
     Each item is a dict: `points` float32 (P,3), `point_classes` int64 (P,), `features`
     float32 (5,), `pruning_weight` float32 scalar, `scan_id`; with `full=True` also the
     variable-size `cane_points` and `cordon_points`, and with `skeleton=True` the skeleton's
-    `nodes`, `edges`, `radius` (variable-size items need a custom `collate_fn`).
+    `nodes`, `edges`, `radius`: batch those with `DataLoader(..., collate_fn=collate_full)`.
     `with_weight_only` (default) serves only vines whose pruning weight is known. The file
     is opened lazily in each process, so the dataset works in `DataLoader` workers.
     """
@@ -68,4 +68,42 @@ class PruningWeightDataset:
         return self.transform(item) if self.transform else item
 
 
-__all__ = ["PruningWeightDataset"]
+# the items' arrays whose length differs from vine to vine, and the value padding them
+VARIABLE = {"cane_points": 0.0, "cordon_points": 0.0, "nodes": 0.0, "edges": -1, "radius": 0.0}
+
+
+def collate_full(batch: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """`collate_fn` for `full=True` / `skeleton=True` items: pad each variable-size array.
+
+    Fixed-size tensors are stacked as the default collate does; `scan_id` becomes a list.
+    Each variable-size key (`VARIABLE`) is padded to the batch's longest, with `<key>_mask`
+    (B, N_max) bool true on real rows and `<key>_length` (B,) int64 (edges pad with -1, so
+    a padded edge can never index a real node).
+    """
+    import torch
+    from torch.utils.data import default_collate
+
+    if not batch:
+        raise VineError("collate_full: empty batch")
+    out: dict[str, Any] = {}
+    for key in batch[0]:
+        values = [item[key] for item in batch]
+        if key in VARIABLE:
+            lengths = torch.tensor([len(v) for v in values], dtype=torch.int64)
+            n = int(lengths.max())
+            first = values[0]
+            padded = torch.full((len(values), n, *first.shape[1:]), VARIABLE[key],
+                                dtype=first.dtype)
+            for i, v in enumerate(values):
+                padded[i, :len(v)] = v
+            out[key] = padded
+            out[f"{key}_mask"] = torch.arange(n)[None, :] < lengths[:, None]
+            out[f"{key}_length"] = lengths
+        elif isinstance(values[0], str):
+            out[key] = list(values)
+        else:
+            out[key] = default_collate(values)
+    return out
+
+
+__all__ = ["PruningWeightDataset", "VARIABLE", "collate_full"]

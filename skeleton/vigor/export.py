@@ -24,7 +24,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -51,100 +51,131 @@ def export_pruning_weight(dataset_path: str | os.PathLike, clouds_path: str | os
                           out_path: str | os.PathLike, skeletons: str | os.PathLike | None = None,
                           n_points: int = 4096, seed: int = 0, method: str = "graph",
                           masks: str | os.PathLike | None = None, overwrite: bool = False,
-                          progress: Callable | None = None) -> dict[str, Any]:
-    """Write the export file; returns a summary (scans written, how many with a weight)."""
+                          progress: Callable | None = None,
+                          scans: str | Sequence[str] | None = None,
+                          workers: int = 1) -> dict[str, Any]:
+    """Write the export file; returns a summary (scans written, how many with a weight).
+
+    `scans` selects among the clouds file's scans (`vinedata.scans.select_scans`); vines are
+    measured in `workers` processes (`vinedata.parallel.map_jobs`), written by this one.
+    """
+    from vinedata.parallel import check_workers
+
+    check_workers(workers)
     if n_points < 1:
         raise VineError(f"--points must be at least 1 (got {n_points})")
-    from vinedata.clouds.file import cloud_scan_ids, open_clouds, read_scan_cloud
+    from vinedata.atomic import check_writable
+    from vinedata.clouds.file import cloud_scan_ids
+    from vinedata.parallel import map_jobs
+    from vinedata.provenance import check_derived_of
+    from vinedata.scans import select_scans
+
+    from skeleton.io import check_skeletons_of, open_skeletons
+
+    check_writable(out_path, overwrite)  # refused before any work
+    clouds_path = Path(clouds_path)
+    with VineFile(dataset_path, kind=F.KIND_DATASET) as ds:
+        dataset_path, source, all_ids = ds.path, ds.source, ds.scan_ids
+    cloud_ids = cloud_scan_ids(clouds_path)
+    # files of another dataset share its scan ids: they would pair the wrong weights
+    digest = sha256_file(dataset_path)
+    check_derived_of(clouds_path, dataset_path, dataset_sha256=digest)
+    if skeletons is not None:
+        skeletons = Path(skeletons)
+        open_skeletons(skeletons).close()
+        check_skeletons_of(skeletons, dataset_path, clouds_path)
+    if masks is not None:
+        from vinedata.masks import masks_scan_ids
+
+        masks = Path(masks)
+        masked = set(masks_scan_ids(masks))  # also checks that it is a masks file
+        check_derived_of(masks, dataset_path, dataset_sha256=digest)
+    chosen = set(select_scans(cloud_ids, scans, where=str(clouds_path)))
+    ids = [s for s in all_ids if s in chosen]
+    if masks is not None:
+        missing = [s for s in ids if s not in masked]
+        if missing:
+            raise VineError(f"{masks}: no masks for scan {missing[0]!r} "
+                            f"({len(missing)} scans with clouds lack masks)")
+    if not ids:
+        raise VineError(f"{clouds_path}: holds no cloud of any scan of {dataset_path}")
+    params = {"n_points": n_points, "seed": seed, "method": method,
+              "voxel_m": VOXEL_M, "masks": str(masks) if masks else None,
+              "scans": scans if scans is None or isinstance(scans, str) else list(scans)}
+    jobs = [(str(dataset_path), str(clouds_path), sid, i, seed, n_points,
+             None if skeletons is None else str(skeletons), method,
+             None if masks is None else str(masks)) for i, sid in enumerate(ids)]
+    n_weight = 0
+    with atomic_h5(out_path, overwrite) as out:
+        out.attrs[F.A_FORMAT] = F.FORMAT
+        out.attrs[F.A_VERSION] = F.VERSION
+        out.attrs[F.A_KIND] = F.KIND_PRUNING_WEIGHT
+        out.attrs[F.A_SOURCE] = source
+        out.attrs[F.A_CLASSES] = json.dumps(list(F.CLASSES))
+        out.attrs[F.A_DATASET] = str(dataset_path)
+        out.attrs[F.A_DATASET_SHA256] = digest
+        out.attrs[F.A_CLOUDS] = str(clouds_path)
+        out.attrs[F.A_SKELETONS] = str(skeletons) if skeletons else ""
+        out.attrs[F.A_PARAMS] = F.encode_json(params)
+        out.attrs[F.A_FEATURE_NAMES] = json.dumps(list(FEATURES))
+        out.attrs[F.A_N_POINTS] = int(n_points)
+        results = map_jobs(export_vine, jobs, workers)
+        it = progress(results, total=len(jobs), desc="export-pw", unit="vine") if progress \
+            else results
+        for sid, arrays, attrs in it:
+            g = out.create_group(F.scan_path(sid))
+            for k, v in attrs.items():
+                g.attrs[k] = v
+            ensure_room(out, sum(np.asarray(a).nbytes for a in arrays.values()))
+            for name, a in arrays.items():
+                if name == F.E_SKELETON:
+                    sg = g.create_group(F.E_SKELETON)
+                    for k in F.SKELETON_ARRAYS:
+                        sg.create_dataset(k, data=a[k])
+                elif name in (F.E_CANE_POINTS, F.E_CORDON_POINTS):
+                    g.create_dataset(name, data=a, compression=F.COMPRESSION)
+                else:
+                    g.create_dataset(name, data=a)
+            n_weight += int(np.isfinite(attrs[F.A_PRUNING_WEIGHT]))
+    return {"out": str(out_path), "scans": len(ids), "with_weight": n_weight,
+            "n_points": n_points, "skeletons": bool(skeletons),
+            "skipped_without_cloud": len([s for s in all_ids if s not in set(cloud_ids)])}
+
+
+def export_vine(job) -> tuple[str, dict[str, Any], dict[str, float]]:
+    """One vine's arrays and attributes of the export (a worker's job)."""
+    from vinedata.clouds.file import load_scan_cloud
 
     from skeleton.io import open_skeletons, read_skeleton_arrays
 
-    ds = VineFile(dataset_path, kind=F.KIND_DATASET)
-    clouds_path = Path(clouds_path)
-    # each file opened once for all scans (the readers take the open file)
-    cf = open_clouds(clouds_path)
-    digest = sha256_file(ds.path)
-    # Clouds of another dataset with the same scan ids would silently pair wrong weights.
-    cdig = str(cf.attrs.get(F.A_DATASET_SHA256, ""))
-    if cdig and cdig != digest:
-        src = cf.attrs.get(F.A_DATASET, "?")
-        cf.close()
-        raise VineError(f"{clouds_path}: clouds were built from a different dataset "
-                        f"({src}), not {ds.path}")
-    sf = None
-    try:
+    dataset, clouds, sid, i, seed, n_points, skeletons, method, masks = job
+    with VineFile(dataset, kind=F.KIND_DATASET) as ds:
+        scan = ds.scan(sid)
+        cloud = load_scan_cloud(clouds, sid)
+        cane, cordon = cloud.select(F.CANE), cloud.select(F.CORDON)
+        vine = np.concatenate([cane, cordon])
+        vine_cls = np.concatenate([np.full(len(cane), F.CANE, np.uint8),
+                                   np.full(len(cordon), F.CORDON, np.uint8)])
+        if len(vine) == 0:
+            raise VineError(f"{clouds}: scan {sid}: no cane or cordon points")
+        # one generator per vine, so a vine's sample does not depend on the others
+        rng = np.random.default_rng([seed, i])
+        idx = resample_points(vine, n_points, rng)
+        skel = None
         if skeletons is not None:
-            skeletons = Path(skeletons)
-            sf = open_skeletons(skeletons)
-        if masks is not None:
-            from vinedata.masks import masks_scan_ids
-
-            masks = Path(masks)
-            masked = set(masks_scan_ids(masks))  # also checks that it is a masks file
-        cloud_ids = set(cloud_scan_ids(clouds_path))
-        ids = [s for s in ds.scan_ids if s in cloud_ids]
-        if masks is not None:
-            missing = [s for s in ids if s not in masked]
-            if missing:
-                raise VineError(f"{masks}: no masks for scan {missing[0]!r} "
-                                f"({len(missing)} scans with clouds lack masks)")
-        if not ids:
-            raise VineError(f"{clouds_path}: holds no cloud of any scan of {ds.path}")
-        params = {"n_points": n_points, "seed": seed, "method": method,
-                  "voxel_m": VOXEL_M, "masks": str(masks) if masks else None}
-        n_weight = 0
-        with atomic_h5(out_path, overwrite) as out:
-            out.attrs[F.A_FORMAT] = F.FORMAT
-            out.attrs[F.A_VERSION] = F.VERSION
-            out.attrs[F.A_KIND] = F.KIND_PRUNING_WEIGHT
-            out.attrs[F.A_SOURCE] = ds.source
-            out.attrs[F.A_CLASSES] = json.dumps(list(F.CLASSES))
-            out.attrs[F.A_DATASET] = str(ds.path)
-            out.attrs[F.A_DATASET_SHA256] = digest
-            out.attrs[F.A_CLOUDS] = str(clouds_path)
-            out.attrs[F.A_SKELETONS] = str(skeletons) if skeletons else ""
-            out.attrs[F.A_PARAMS] = F.encode_json(params)
-            out.attrs[F.A_FEATURE_NAMES] = json.dumps(list(FEATURES))
-            out.attrs[F.A_N_POINTS] = int(n_points)
-            it = progress(ids, desc="export-pw", unit="vine") if progress else ids
-            for i, sid in enumerate(it):
-                scan = ds.scan(sid)
-                cloud = read_scan_cloud(cf, sid, clouds_path)
-                cane, cordon = cloud.select(F.CANE), cloud.select(F.CORDON)
-                vine = np.concatenate([cane, cordon])
-                vine_cls = np.concatenate([np.full(len(cane), F.CANE, np.uint8),
-                                           np.full(len(cordon), F.CORDON, np.uint8)])
-                if len(vine) == 0:
-                    raise VineError(f"{clouds_path}: scan {sid}: no cane or cordon points")
-                # one generator per vine, so a vine's sample does not depend on the others
-                rng = np.random.default_rng([seed, i])
-                idx = resample_points(vine, n_points, rng)
-                skel = read_skeleton_arrays(sf, sid, method, skeletons) if sf is not None else None
-                length = polyline_length(skel["nodes"], skel["edges"]) if skel else math.nan
-                feats = vine_features(cane, cordon, scan.pole_distance_m, length,
-                                      scan_masks(scan, masks))
-                g = out.create_group(F.scan_path(sid))
-                g.attrs[F.A_PRUNING_WEIGHT] = scan.pruning_weight_kg
-                g.attrs[F.A_POLE_DISTANCE] = scan.pole_distance_m
-                ensure_room(out, cane.nbytes + cordon.nbytes + vine[idx].nbytes * 2 + feats.nbytes)
-                g.create_dataset(F.E_CANE_POINTS, data=cane, compression=F.COMPRESSION)
-                g.create_dataset(F.E_CORDON_POINTS, data=cordon, compression=F.COMPRESSION)
-                g.create_dataset(F.E_POINTS, data=vine[idx])
-                g.create_dataset(F.E_POINT_CLASSES, data=vine_cls[idx])
-                g.create_dataset(F.E_FEATURES, data=feats)
-                if skel is not None:
-                    sg = g.create_group(F.E_SKELETON)
-                    for name in F.SKELETON_ARRAYS:
-                        sg.create_dataset(name, data=skel[name])
-                n_weight += int(np.isfinite(scan.pruning_weight_kg))
-    finally:
-        cf.close()
-        if sf is not None:
-            sf.close()
-        ds.close()
-    return {"out": str(out_path), "scans": len(ids), "with_weight": n_weight,
-            "n_points": n_points, "skeletons": bool(skeletons),
-            "skipped_without_cloud": len(ds.scan_ids) - len(ids)}
+            with open_skeletons(skeletons) as sf:
+                skel = read_skeleton_arrays(sf, sid, method, skeletons)
+        length = polyline_length(skel["nodes"], skel["edges"]) if skel else math.nan
+        feats = vine_features(cane, cordon, scan.pole_distance_m, length,
+                              scan_masks(scan, masks))
+        attrs = {F.A_PRUNING_WEIGHT: scan.pruning_weight_kg,
+                 F.A_POLE_DISTANCE: scan.pole_distance_m}
+    arrays: dict[str, Any] = {F.E_CANE_POINTS: cane, F.E_CORDON_POINTS: cordon,
+                              F.E_POINTS: vine[idx], F.E_POINT_CLASSES: vine_cls[idx],
+                              F.E_FEATURES: feats}
+    if skel is not None:
+        arrays[F.E_SKELETON] = {k: skel[k] for k in F.SKELETON_ARRAYS}
+    return sid, arrays, attrs
 
 
-__all__ = ["export_pruning_weight", "resample_points"]
+__all__ = ["export_pruning_weight", "export_vine", "resample_points"]

@@ -157,59 +157,78 @@ def feature_table(dataset: str | os.PathLike, clouds: str | os.PathLike,
                   skeletons: str | os.PathLike | None = None,
                   masks: str | os.PathLike | None = None, method: str = "graph",
                   skeleton_params: dict | None = None,
-                  progress: Callable | None = None) -> FeatureTable:
+                  progress: Callable | None = None, scans: str | Sequence[str] | None = None,
+                  workers: int = 1) -> FeatureTable:
     """Features of every vine with a known pruning weight and a cloud.
 
     `masks` None: cane pixels (and Kicherer's area) from the true masks; else from that
-    predicted masks file. Cane and cordon voxels come from `clouds` as given.
+    predicted masks file. Cane and cordon voxels come from `clouds` as given. `scans`
+    selects among the clouds file's scans (`vinedata.scans.select_scans`); vines are
+    measured in `workers` processes (`vinedata.parallel.map_jobs`).
     """
-    from vinedata.clouds.file import cloud_scan_ids, open_clouds, read_scan_cloud
+    from vinedata.clouds.file import cloud_scan_ids
+    from vinedata.parallel import map_jobs
+    from vinedata.scans import select_scans
     from vinedata.store import VineFile
 
-    ds = VineFile(dataset)
     clouds = Path(clouds)
-    cf = open_clouds(clouds)  # once for all vines
     if masks is not None:
         from vinedata.masks import masks_scan_ids
 
         masks = Path(masks)
         masked = set(masks_scan_ids(masks))  # also checks that it is a masks file
-    try:
-        have = set(cloud_scan_ids(clouds))
+    with VineFile(dataset) as ds:
+        dataset_path = str(ds.path)
+        chosen = set(select_scans(cloud_scan_ids(clouds), scans, where=str(clouds)))
         ids = [s for s in ds.scan_ids
-               if s in have and np.isfinite(ds.scan(s).pruning_weight_kg)]
-        if not ids:
-            raise VineError(f"{clouds}: no scan of {ds.path} has both a cloud and a pruning weight")
-        rows, ys, areas = [], [], []
-        it = progress(ids, desc="vigor features", unit="vine") if progress else ids
-        for sid in it:
-            scan = ds.scan(sid)
-            cloud = read_scan_cloud(cf, sid, clouds)
-            cane, cordon = cloud.select(F.CANE), cloud.select(F.CORDON)
-            if masks is not None and sid not in masked:
-                raise VineError(f"{masks}: no masks for scan {sid!r}")
-            m = scan_masks(scan, masks)
-            if not m:
-                raise VineError(f"{ds.path}: scan {sid}: no true masks (truth or labels); "
-                                "give --masks")
-            length = skeleton_length_of(np.concatenate([cane, cordon]), sid, skeletons,
-                                        method, skeleton_params)
-            pole = scan.pole_distance_m
-            if not np.isfinite(pole):
-                raise VineError(f"{ds.path}: scan {sid}: no {F.A_POLE_DISTANCE} attribute")
-            rows.append(vine_features(cane, cordon, pole, length, m))
-            disp, cams = {}, {}
-            for pair in m:
-                disp[pair], cams[pair] = scan_disparity(scan, pair), scan.camera(pair)
-            areas.append(cane_surface_area_m2(m, disp, cams))
-            ys.append(scan.pruning_weight_kg)
-    finally:
-        cf.close()
-    inputs = {"dataset": str(ds.path), "clouds": str(clouds),
+               if s in chosen and np.isfinite(ds.scan(s).pruning_weight_kg)]
+    if not ids:
+        raise VineError(f"{clouds}: no scan of {dataset_path} has both a cloud and a "
+                        "pruning weight")
+    if masks is not None:
+        lacking = [s for s in ids if s not in masked]
+        if lacking:
+            raise VineError(f"{masks}: no masks for scan {lacking[0]!r}")
+    jobs = [(dataset_path, str(clouds), sid, None if skeletons is None else str(skeletons),
+             None if masks is None else str(masks), method, skeleton_params) for sid in ids]
+    results = map_jobs(vine_row, jobs, workers)
+    it = progress(results, total=len(jobs), desc="vigor features", unit="vine") if progress \
+        else results
+    rows, ys, areas = [], [], []
+    for feats, area, y in it:
+        rows.append(feats)
+        areas.append(area)
+        ys.append(y)
+    inputs = {"dataset": dataset_path, "clouds": str(clouds),
               "skeletons": str(skeletons) if skeletons else f"computed ({method})",
               "masks": str(masks) if masks else "true"}
-    ds.close()
     return FeatureTable(ids, np.array(rows), np.array(ys), np.array(areas), inputs)
+
+
+def vine_row(job) -> tuple[np.ndarray, float, float]:
+    """One vine's features, visible cane area and pruning weight (a worker's job)."""
+    from vinedata.clouds.file import load_scan_cloud
+    from vinedata.store import VineFile
+
+    dataset, clouds, sid, skeletons, masks, method, skeleton_params = job
+    with VineFile(dataset) as ds:
+        scan = ds.scan(sid)
+        cloud = load_scan_cloud(clouds, sid)
+        cane, cordon = cloud.select(F.CANE), cloud.select(F.CORDON)
+        m = scan_masks(scan, masks)
+        if not m:
+            raise VineError(f"{dataset}: scan {sid}: no true masks (truth or labels); "
+                            "give --masks")
+        pole = scan.pole_distance_m
+        if not np.isfinite(pole):
+            raise VineError(f"{dataset}: scan {sid}: no {F.A_POLE_DISTANCE} attribute")
+        length = skeleton_length_of(np.concatenate([cane, cordon]), sid, skeletons,
+                                    method, skeleton_params)
+        disp, cams = {}, {}
+        for pair in m:
+            disp[pair], cams[pair] = scan_disparity(scan, pair), scan.camera(pair)
+        return (vine_features(cane, cordon, pole, length, m), cane_surface_area_m2(m, disp, cams),
+                float(scan.pruning_weight_kg))
 
 
 # ---- the ceiling: features from the ground truth -------------------------------------------
@@ -246,4 +265,4 @@ def true_feature_table(dataset: str | os.PathLike, scan_ids: Sequence[str]) -> n
 __all__ = ["FEATURES", "FEATURE_LABELS", "KICHERER", "MILLAN", "OURS", "TRUE_FEATURES",
            "VOXEL_M", "FeatureTable", "cane_pixel_count", "cane_surface_area_m2",
            "feature_table", "scan_disparity", "scan_masks", "skeleton_length_of",
-           "true_feature_table", "true_features", "vine_features"]
+           "true_feature_table", "true_features", "vine_features", "vine_row"]

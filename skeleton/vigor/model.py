@@ -7,6 +7,7 @@ then a linear regression. Every model of a comparison is scored on the same `fol
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
@@ -88,10 +89,28 @@ class SplitScores:
     rmse: np.ndarray
     oof_mean: np.ndarray  # (n,) mean test-split prediction per vine, NaN if never tested
     models: list = field(default_factory=list, repr=False)
+    y: np.ndarray | None = field(default=None, repr=False)  # the measured weights
+
+    @property
+    def r2_pooled(self) -> float:
+        """R² of each vine's mean test prediction over all vines tested at least once.
+
+        It is measured on every vine, not on one split's few, so it stays meaningful where
+        the per-split R² of a small test split is noise (NaN without `y`).
+        """
+        if self.y is None:
+            return math.nan
+        ok = np.isfinite(self.oof_mean)
+        if ok.sum() < 2:
+            return math.nan
+        y, p = self.y[ok], self.oof_mean[ok]
+        tot = float(np.sum((y - y.mean()) ** 2))
+        return 1.0 - float(np.sum((y - p) ** 2)) / tot if tot > 0 else math.nan
 
     def summary(self) -> dict[str, float]:
         return {"r2_mean": float(np.mean(self.r2)), "r2_std": float(np.std(self.r2)),
-                "rmse_mean": float(np.mean(self.rmse)), "rmse_std": float(np.std(self.rmse))}
+                "rmse_mean": float(np.mean(self.rmse)), "rmse_std": float(np.std(self.rmse)),
+                "r2_pooled": self.r2_pooled}
 
 
 def evaluate_splits(X: np.ndarray | Mapping[str, np.ndarray], y: np.ndarray, folds: int = 100,
@@ -126,7 +145,7 @@ def evaluate_splits(X: np.ndarray | Mapping[str, np.ndarray], y: np.ndarray, fol
         with np.errstate(invalid="ignore", divide="ignore"):
             oof = np.where(pred_n > 0, pred_sum / np.maximum(pred_n, 1), np.nan)
         out[name] = SplitScores(res["test_r2"], -res["test_rmse"], oof,
-                                list(res["estimator"]) if keep_models else [])
+                                list(res["estimator"]) if keep_models else [], y)
     return out["_"] if single else out
 
 

@@ -10,45 +10,79 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from vinedata.errors import VineError
 
-from skeleton.vigor.features import (FEATURE_LABELS, FEATURES, TRUE_FEATURES, FeatureTable,
-                                     feature_table, true_feature_table)
+from skeleton.vigor.features import (FEATURE_LABELS, FEATURES, OURS, TRUE_FEATURES,
+                                     FeatureTable, feature_table, true_feature_table)
 from skeleton.vigor.model import SplitScores, VigorModel, drop_one, evaluate_splits, splitter
 
 CEILING = "ceiling: true features"
 
 
+# Below this many vines in a test split the split's R² is noise: with 2-3 test vines of
+# nearly equal weight its denominator is close to zero, and one split reaches R² -10^5
+# (`vine vigor evaluate` on 6 vines printed "ours -19969.799 ± 42476.556"). The paper's
+# Table I has 144 vines, 44 per test split.
+MIN_TEST_VINES = 10
+
+
 def _check_inputs(dataset, clouds, skeletons, masks, predicted_clouds, folds, test_size,
-                  seed) -> None:
-    """Open every input, count the usable vines and check the splits before minutes of work."""
-    from vinedata.clouds.file import check_clouds_of, cloud_scan_ids
+                  seed, scans=None) -> int:
+    """Open every input, check provenance, count the usable vines and check the splits
+    before minutes of work; returns the number of vines."""
+    from vinedata.clouds.file import cloud_scan_ids
+    from vinedata.provenance import check_derived_of
+    from vinedata.scans import select_scans
     from vinedata.store import VineFile
 
-    from skeleton.io import open_skeletons
+    from skeleton.io import check_skeletons_of
 
     with VineFile(dataset, kind="dataset") as ds:
-        have = set(cloud_scan_ids(clouds))
-        check_clouds_of(clouds, dataset)
+        have = set(select_scans(cloud_scan_ids(clouds), scans, where=str(clouds)))
+        # every file beside the dataset must come from it: scan ids alone cannot tell
+        check_derived_of(clouds, dataset)
         for c in [predicted_clouds] if predicted_clouds else []:
             cloud_scan_ids(c)
-        for s in skeletons:
+            check_derived_of(c, dataset)
+        for s, c in skeletons:
             if s is not None:
-                open_skeletons(s).close()
+                check_skeletons_of(s, dataset, c)
         if masks is not None:
             from vinedata.masks import masks_scan_ids
 
             masks_scan_ids(masks)
+            check_derived_of(masks, dataset)
         n = sum(1 for s in ds.scan_ids
                 if s in have and np.isfinite(ds.scan(s).pruning_weight_kg))
     if n < 4:
         raise VineError(f"{dataset}: need at least 4 vines with a pruning weight and a cloud "
                         f"in {clouds} to split (got {n})")
     splitter(n, folds, test_size, seed)
+    return n
+
+
+def small_sample_warning(n: int, test_size: float) -> str | None:
+    """The warning for a test split too small to carry an R², or None."""
+    n_test = int(np.ceil(test_size * n))
+    if n_test >= MIN_TEST_VINES:
+        return None
+    need = n
+    while int(np.ceil(test_size * need)) < MIN_TEST_VINES:  # ShuffleSplit's test size
+        need += 1
+    return (f"only {n_test} test vines per split ({n} vines at --test-size {test_size:g}): "
+            f"an R² over fewer than {MIN_TEST_VINES} vines is noise (one split of nearly "
+            f"equal weights can reach R² -10^4); read RMSE and the pooled R², or use at "
+            f"least {need} vines")
+
+
+def figure_names(out_dir: str | os.PathLike, sources: Sequence[str]) -> list[Path]:
+    """The figures `vigor_report` writes into `out_dir` for the given mask sources."""
+    out = Path(out_dir)
+    return [out / f"{kind}_{name}.png" for name in sources for kind in ("drop_one", "predicted")]
 
 
 def vigor_report(dataset: str | os.PathLike, clouds: str | os.PathLike,
@@ -58,37 +92,60 @@ def vigor_report(dataset: str | os.PathLike, clouds: str | os.PathLike,
                  predicted_skeletons: str | os.PathLike | None = None,
                  folds: int = 100, test_size: float = 0.3, seed: int = 0, method: str = "graph",
                  out_dir: str | os.PathLike | None = None,
-                 progress: Callable | None = None) -> dict[str, Any]:
+                 progress: Callable | None = None, scans: str | Sequence[str] | None = None,
+                 workers: int = 1, overwrite: bool = False) -> dict[str, Any]:
     """Table I (ours vs both baselines), Fig. 8 (drop-one) and the true-feature ceiling.
 
     `source` "truth": cane pixels and area from the true masks, 3D features from `clouds`;
     "predicted": from the `masks` file, 3D features from `predicted_clouds` (else `clouds`);
     "both": each, on the same vines and splits. Default: "both" with masks, else "truth".
+    Figures already in `out_dir` are refused before any work unless `overwrite`. A test
+    split of fewer than MIN_TEST_VINES vines is warned about (`warnings`, and the
+    report's "warnings" list), not refused: the small sets of the demo and of a first
+    try still give RMSE and the pooled R², and the run says plainly what R² is worth.
     """
+    import warnings
+
+    from vinedata.parallel import check_workers
+
+    check_workers(workers)
     source = source or ("both" if masks else "truth")
     if source not in ("truth", "predicted", "both"):
         raise VineError(f"unknown --source {source!r} (truth, predicted or both)")
     if source != "truth" and masks is None:
         raise VineError(f"--source {source} needs --masks MASKS.h5 (predicted masks)")
-    _check_inputs(dataset, clouds, [skeletons, predicted_skeletons], masks, predicted_clouds,
-                  folds, test_size, seed)
+    predicted_skel = predicted_skeletons or (skeletons if predicted_clouds is None else None)
+    _check_inputs(dataset, clouds, [(skeletons, clouds),
+                                    (predicted_skeletons, predicted_clouds or clouds)],
+                  masks, predicted_clouds, folds, test_size, seed, scans)
+    names = [n for n in ("truth", "predicted") if source in (n, "both")]
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        from vinedata.atomic import check_outputs
+
+        if out.exists() and not out.is_dir():
+            raise VineError(f"--out {out}: exists and is not a folder")
+        check_outputs(figure_names(out, names), overwrite)
     tables: dict[str, FeatureTable] = {}
-    if source in ("truth", "both"):
+    if "truth" in names:
         tables["truth"] = feature_table(dataset, clouds, skeletons, None, method,
-                                        progress=progress)
-    if source in ("predicted", "both"):
-        tables["predicted"] = feature_table(
-            dataset, predicted_clouds or clouds,
-            predicted_skeletons or (skeletons if predicted_clouds is None else None),
-            masks, method, progress=progress)
+                                        progress=progress, scans=scans, workers=workers)
+    if "predicted" in names:
+        tables["predicted"] = feature_table(dataset, predicted_clouds or clouds, predicted_skel,
+                                            masks, method, progress=progress, scans=scans,
+                                            workers=workers)
     # the same vines in every table, so every row of the report sees the same splits
     common = [s for s in next(iter(tables.values())).scan_ids
               if all(s in t.scan_ids for t in tables.values())]
     tables = {k: t.subset(common) for k, t in tables.items()}
-    report: dict[str, Any] = {"n_vines": len(common), "folds": folds, "test_size": test_size,
-                              "seed": seed, "features": list(FEATURES), "sources": {},
-                              "figures": []}
-    out = Path(out_dir) if out_dir is not None else None
+    n_test = int(np.ceil(test_size * len(common)))
+    report: dict[str, Any] = {"n_vines": len(common), "n_test": n_test, "folds": folds,
+                              "test_size": test_size, "seed": seed, "features": list(FEATURES),
+                              "scans": common, "sources": {}, "figures": [], "warnings": []}
+    small = small_sample_warning(len(common), test_size)
+    if small:
+        report["warnings"].append(small)
+        warnings.warn(small, SmallSampleWarning, stacklevel=2)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     for name, t in tables.items():
@@ -103,12 +160,14 @@ def vigor_report(dataset: str | os.PathLike, clouds: str | os.PathLike,
             "feature_mean": dict(zip(t.names, map(float, t.X.mean(axis=0)))),
         }
         if out is not None:
+            note = f", {n_test} test vines: R² is noise" if small else ""
             report["figures"].append(str(plot_drop_one(
                 drops, out / f"drop_one_{name}.png",
-                f"Drop one feature ({name} masks, {len(t.y)} vines, {folds} splits)")))
+                f"Drop one feature ({name} masks, {len(t.y)} vines, {folds} splits{note})",
+                overwrite=overwrite)))
             report["figures"].append(str(plot_predicted(
                 t.y, {k: v.oof_mean for k, v in scores.items()}, out / f"predicted_{name}.png",
-                f"Pruning weight, {name} masks ({len(t.y)} vines)")))
+                f"Pruning weight, {name} masks ({len(t.y)} vines)", overwrite=overwrite)))
     y = next(iter(tables.values())).y
     report["pruning_weight_kg"] = {"mean": float(y.mean()), "std": float(y.std()),
                                    "min": float(y.min()), "max": float(y.max())}
@@ -126,61 +185,156 @@ def vigor_report(dataset: str | os.PathLike, clouds: str | os.PathLike,
     return report
 
 
+class SmallSampleWarning(UserWarning):
+    """The test splits hold too few vines for their R² to mean anything."""
+
+
 # ---- figures --------------------------------------------------------------------------------
+R2_AXIS = (-1.0, 1.0)  # below -1 a model is far worse than the mean: no need to see how far
+
+
+def _save(fig, path: str | os.PathLike, overwrite: bool) -> Path:
+    import io
+
+    import matplotlib.pyplot as plt
+
+    from vinedata.atomic import atomic_path
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    plt.close(fig)
+    path = Path(path)
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        tmp.write_bytes(buf.getvalue())
+    return path
+
+
+def clip_r2(mean: np.ndarray, std: np.ndarray, axis: tuple[float, float] = R2_AXIS
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """R² bars on a bounded axis: heights, (2, n) error bar lengths, indices that were cut.
+
+    A bar is cut when its mean or its mean - std lies beyond the axis.
+    """
+    lo, hi = axis
+    mean, std = np.asarray(mean, float), np.asarray(std, float)
+    shown = np.clip(mean, lo, hi)
+    err = np.stack([shown - np.clip(mean - std, lo, hi), np.clip(mean + std, lo, hi) - shown])
+    cut = np.flatnonzero((mean < lo) | (mean > hi) | (mean - std < lo) | (mean + std > hi))
+    return shown, err, cut
+
+
+def rmse_error_bars(mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    """(2, n) error bar lengths of mean ± std, the lower one stopping at 0 kg."""
+    mean, std = np.asarray(mean, float), np.asarray(std, float)
+    return np.stack([np.minimum(std, mean), std])
+
+
 def plot_drop_one(results: Mapping[str, SplitScores], path: str | os.PathLike,
-                  title: str = "") -> Path:
-    """Fig. 8-style bars: test R² and RMSE (mean ± std) with each feature dropped."""
+                  title: str = "", overwrite: bool = True) -> Path:
+    """Fig. 8-style bars: test R² and RMSE (mean ± std) with each feature dropped.
+
+    R² is drawn on [-1, 1]: a bar or error bar beyond is cut at the axis and its value
+    written on it; RMSE error bars stop at 0 kg (an RMSE is never negative).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    from skeleton.figures import method_colour
 
     labels = []
     for k in results:
         name = k.removeprefix("without ")
         labels.append("all five" if k == "all" else f"no {FEATURE_LABELS.get(name, name)}")
     s = [r.summary() for r in results.values()]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
     x = np.arange(len(s))
-    colors = ["#2a7" if k == "all" else "#48c" for k in results]
-    for ax, key, name in ((axes[0], "r2", "test R²"), (axes[1], "rmse", "test RMSE (kg)")):
-        ax.bar(x, [v[f"{key}_mean"] for v in s], yerr=[v[f"{key}_std"] for v in s],
-               color=colors, capsize=3)
-        ax.set_xticks(x, labels, rotation=30, ha="right")
-        ax.set_ylabel(name)
-        ax.grid(axis="y", alpha=0.3)
+    full, dropped = method_colour(OURS), method_colour("drop one")
+    colors = [full if k == "all" else dropped for k in results]
+    lo_axis, hi_axis = R2_AXIS
+    # R²: bars and error bars clipped to the axis, clipped values written out
+    mean = np.array([v["r2_mean"] for v in s])
+    std = np.array([v["r2_std"] for v in s])
+    shown, err, clipped = clip_r2(mean, std)
+    low = shown - err[0]
+    ax = axes[0]
+    ax.bar(x, shown, color=colors)
+    ax.errorbar(x, shown, yerr=err, fmt="none", ecolor="k", capsize=3)
+    for i in clipped:
+        ax.annotate(f"{mean[i]:.3g}\n± {std[i]:.3g}", (x[i], shown[i]), fontsize=7,
+                    ha="center", va="bottom" if shown[i] < 0 else "top",
+                    xytext=(0, 3 if shown[i] < 0 else -3), textcoords="offset points")
+    bottom = max(lo_axis, min(0.0, float(low.min())) - 0.05)
+    ax.set_ylim(bottom, hi_axis)
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_ylabel("test R²")
+    if len(clipped):
+        ax.set_title(f"R² axis clipped to [{lo_axis:g}, {hi_axis:g}]: {len(clipped)} bars "
+                     "reach beyond (values written)", fontsize=8)
+    # RMSE: error bars clipped at zero
+    rm = np.array([v["rmse_mean"] for v in s])
+    rs = np.array([v["rmse_std"] for v in s])
+    axes[1].bar(x, rm, color=colors)
+    axes[1].errorbar(x, rm, yerr=rmse_error_bars(rm, rs), fmt="none", ecolor="k", capsize=3)
+    axes[1].set_ylim(bottom=0)
+    axes[1].set_ylabel("test RMSE (kg)")
+    for a in axes:
+        a.set_xticks(x, labels, rotation=30, ha="right")
+        a.grid(axis="y", alpha=0.3)
+    axes[1].legend(handles=[Patch(color=full, label="all five features"),
+                            Patch(color=dropped, label="one feature dropped")], fontsize=7)
     fig.suptitle(title or "Dropping one feature (same splits)")
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path, overwrite)
 
 
 def plot_predicted(y: np.ndarray, series: Mapping[str, np.ndarray], path: str | os.PathLike,
-                   title: str = "") -> Path:
-    """Predicted (mean over the test splits a vine fell in) against measured pruning weight."""
+                   title: str = "", overwrite: bool = True) -> Path:
+    """Predicted (mean over the test splits a vine fell in) against measured pruning weight.
+
+    The axes span the measured weights with a margin on both sides; a prediction beyond
+    them is drawn on the border (hollow marker) and counted in the title.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5, 5))
+    from skeleton.figures import method_colour
+
+    lo, hi = float(np.nanmin(y)), float(np.nanmax(y))
+    pad = max(0.25 * (hi - lo), 0.1 * max(abs(hi), 1e-3))
+    a, b = lo - pad, hi + pad
+    fig, ax = plt.subplots(figsize=(5.2, 5.2))
+    outside = 0
     for (name, pred), marker in zip(series.items(), "os^vD"):
         ok = np.isfinite(pred)
-        ax.scatter(y[ok], pred[ok], s=18, marker=marker, alpha=0.75, label=name)
-    lo, hi = float(np.nanmin(y)), float(np.nanmax(y))
+        inside = ok & (pred >= a) & (pred <= b)
+        colour = method_colour(name)
+        ax.scatter(y[inside], pred[inside], s=18, marker=marker, alpha=0.75, label=name,
+                   color=colour)
+        out = ok & ~inside
+        if out.any():
+            ax.scatter(y[out], np.clip(pred[out], a, b), s=30, marker=marker,
+                       facecolors="none", edgecolors=colour, linewidths=1.2)
+            outside += int(out.sum())
     ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="predicted = measured")
+    ax.set_xlim(a, b)
+    ax.set_ylim(a, b)
     ax.set_xlabel("measured pruning weight (kg)")
     ax.set_ylabel("predicted pruning weight (kg)")
-    ax.set_title(title or "Pruning weight on test splits")
-    ax.legend(fontsize=7)
+    head = title or "Pruning weight on test splits"
+    if outside:
+        head += f"\n{outside} predictions beyond the axes, drawn hollow on the border"
+    ax.set_title(head, fontsize=9)
+    ax.legend(fontsize=7, loc="upper left")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(fig, path, overwrite)
 
 
-__all__ = ["CEILING", "plot_drop_one", "plot_predicted", "vigor_report"]
+__all__ = ["CEILING", "MIN_TEST_VINES", "SmallSampleWarning", "clip_r2", "figure_names",
+           "plot_drop_one", "rmse_error_bars",
+           "plot_predicted", "small_sample_warning", "vigor_report"]

@@ -34,8 +34,12 @@ def run(args: argparse.Namespace) -> int:
 
     rows = compare(args.data, args.out, args.models, args.augment, args.variant, args.epochs,
                    args.passthrough)
+    out = Path(args.out)
     if args.json:
-        print_json(rows)
+        # keys: docs/json.md
+        print_json({"out": str(out), "results_csv": str(out / "results.csv"),
+                    "results_md": str(out / "results.md"), "figure": str(out / "f1.png"),
+                    "runs": rows})
     else:
-        sys.stdout.write((Path(args.out) / "results.md").read_text())
+        sys.stdout.write((out / "results.md").read_text())
     return 0

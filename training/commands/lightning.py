@@ -4,12 +4,15 @@
     vine train fit --config ... --ckpt_path runs/unet-quick/version_0/checkpoints/last.ckpt
     vine train test --config ... --ckpt_path .../best.ckpt
     vine train predict --ckpt_path unet-synth --data.path DATA.h5 \
-        --out MASKS.h5 [--dilate 3] [--probabilities true] [--overwrite true]
+        --out MASKS.h5 [--dilate 3] [--probabilities] [--overwrite]
 
 jsonargparse parses these (so `--help` is LightningCLI's); this module only looks at a few
 flags first: shipped checkpoints and configs by name (`training.shipped`), and bad inputs as
-one line before a trainer is built. Every `--trainer.*` option (devices, strategy,
-num_nodes, accelerator, precision, ...) goes to Lightning's Trainer unchanged, so DDP is
+one line before a trainer is built (the parser's own errors become one line in
+`training.lightning.error_line`; an existing `--out` is refused once the options are
+parsed). A fit ends with one stderr line naming its checkpoint folder. Every `--trainer.*`
+option (devices, strategy, num_nodes, accelerator, precision, ...) goes to Lightning's
+Trainer unchanged, so DDP is
 `--trainer.strategy ddp --trainer.devices N --trainer.num_nodes M`. For predict, the model's
 architecture and training scale come from the checkpoint (LightningCLI reads its
 hyper-parameters), so no config is needed.
@@ -37,7 +40,6 @@ def main(argv: list[str]) -> int:
     """`argv` = subcommand and its LightningCLI options."""
     from training.lightning import check_checkpoint, check_dataset, run_lightning
     from training.shipped import resolve_checkpoint, resolve_config
-    from vinedata.atomic import check_writable
 
     argv = _rewrite(_rewrite(list(argv), "--ckpt_path", resolve_checkpoint),
                     "--config", resolve_config)
@@ -45,8 +47,6 @@ def main(argv: list[str]) -> int:
         check_checkpoint(ckpt)
     if (data := _flag(argv, "--data.path")) is not None:
         check_dataset(data)
-    if argv[0] == "predict" and (out := _flag(argv, "--out")) is not None:
-        check_writable(out, str(_flag(argv, "--overwrite")).lower() in ("true", "1", "yes"))
     cli = run_lightning(argv)
     w = cli.masks_writer
     if w is not None:

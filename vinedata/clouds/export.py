@@ -10,20 +10,28 @@ import numpy as np
 from vinedata import format as F
 from vinedata.clouds.file import ScanCloud
 from vinedata.errors import VineError
-from vinedata.palette import UNKNOWN_COLOUR, class_colours, legend_handles
+from vinedata.palette import class_colours, legend_handles
 
 SUBSETS = {"all": (), "cane": (F.CANE,), "cordon": (F.CORDON,), "vine": (F.CANE, F.CORDON)}
 
 
+COLOR_BY = ("class", "image")
+
+
 def export_ply(cloud: ScanCloud, out: str | os.PathLike, subset: str = "all",
-               color_by: str = "image", overwrite: bool = False) -> Path:
-    """Write one subset (all, cane, cordon, vine) of a scan's cloud as a PLY file, atomically."""
+               color_by: str = "class", overwrite: bool = False) -> Path:
+    """Write one subset (all, cane, cordon, vine) of a scan's cloud as a PLY file, atomically.
+
+    `color_by`: `class` (the palette of every figure and preview) or `image` (the colour
+    the camera saw)."""
     import open3d as o3d
 
     from vinedata.atomic import atomic_path
 
     if subset not in SUBSETS:
         raise VineError(f"unknown subset {subset!r}; choose from {sorted(SUBSETS)}")
+    if color_by not in COLOR_BY:
+        raise VineError(f"unknown PLY colouring {color_by!r}; choose from {', '.join(COLOR_BY)}")
     keep = cloud.mask(*SUBSETS[subset]) if SUBSETS[subset] else np.ones(len(cloud), bool)
     rgb = cloud.colors if color_by == "image" else class_colours(cloud.classes)
     pc = o3d.geometry.PointCloud()
@@ -46,8 +54,6 @@ def preview_png(cloud: ScanCloud, out: str | os.PathLike, max_points: int = 150_
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Patch
-
     from vinedata.atomic import atomic_path
 
     rng = np.random.default_rng(0)
@@ -64,11 +70,8 @@ def preview_png(cloud: ScanCloud, out: str | os.PathLike, max_points: int = 150_
         ax.set_title(name)
         ax.set_xlabel("xyz"[a] + " (m)")
         ax.set_ylabel("xyz"[b] + " (m)")
-    present = np.unique(cls).tolist()
-    handles = legend_handles([c for c in present if c < len(F.CLASSES)])
-    if any(c >= len(F.CLASSES) for c in present):  # unlabelled pixels, or dilation's discards
-        handles.append(Patch(color=UNKNOWN_COLOUR / 255.0, label="unknown"))
-    axes[1].legend(handles=handles, loc="upper right", fontsize=8)
+    # ids outside the class table (unlabelled pixels, dilation's discards): one grey entry
+    axes[1].legend(handles=legend_handles(np.unique(cls)), loc="upper right", fontsize=8)
     fig.suptitle(f"scan {cloud.scan_id}: {len(cloud)} points")
     fig.tight_layout()
     out = Path(out)
@@ -78,4 +81,4 @@ def preview_png(cloud: ScanCloud, out: str | os.PathLike, max_points: int = 150_
     return out
 
 
-__all__ = ["SUBSETS", "export_ply", "preview_png"]
+__all__ = ["COLOR_BY", "SUBSETS", "export_ply", "preview_png"]

@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -117,25 +116,5 @@ def read_scan_cloud(f, scan_id: str, clouds_path: str | os.PathLike | None = Non
                      info=json.loads(raw) if raw else {})
 
 
-def check_clouds_of(clouds_path: str | os.PathLike, dataset_path: str | os.PathLike) -> None:
-    """Refuse a clouds file built from another dataset (same scan ids, wrong scans).
-
-    The clouds file records its dataset's path and sha256; the file is hashed only when
-    the recorded path is not the one given (the common case costs nothing).
-    """
-    from vinedata.atomic import sha256_file
-
-    f = open_clouds(clouds_path)
-    try:
-        src, dig = str(f.attrs.get(F.A_DATASET, "")), str(f.attrs.get(F.A_DATASET_SHA256, ""))
-    finally:
-        f.close()
-    if not dig or (src and Path(src).resolve() == Path(dataset_path).resolve()):
-        return
-    if sha256_file(dataset_path) != dig:
-        raise VineError(f"{clouds_path}: clouds were built from a different dataset "
-                        f"({src or '?'}), not {dataset_path}")
-
-
-__all__ = ["KIND", "ScanCloud", "check_clouds_of", "cloud_scan_ids", "load_scan_cloud",
+__all__ = ["KIND", "ScanCloud", "cloud_scan_ids", "load_scan_cloud",
            "open_clouds", "read_scan_cloud", "write_scan_cloud"]

@@ -33,7 +33,7 @@ from vinedata.clouds.registration import register_scan
 from vinedata.clouds.stereo import transform
 from vinedata.errors import VineError
 from vinedata.geometry import voxel_keys
-from vinedata.parallel import check_stop, map_jobs
+from vinedata.parallel import check_stop, check_workers, map_jobs
 from vinedata.scans import select_scans
 
 
@@ -206,6 +206,7 @@ def build_clouds(dataset_path: str | os.PathLike, out_path: str | os.PathLike,
     from vinedata.progress import progress as bar
     from vinedata.store import VineFile, atomic_h5, write_root_attrs
 
+    check_workers(workers)
     p = params.pop("params", None) or CloudParams.from_kwargs(**params)
     dataset_path, out_path = Path(dataset_path), Path(out_path)
     check_writable(out_path, overwrite)
@@ -223,11 +224,10 @@ def build_clouds(dataset_path: str | os.PathLike, out_path: str | os.PathLike,
     if masks is not None:
         from vinedata.masks import open_masks
 
-        with open_masks(masks) as mf:
-            mdig = str(mf.attrs.get(F.A_DATASET_SHA256, ""))
-            if mdig and mdig != digest:
-                raise VineError(f"{masks}: masks were predicted for a different dataset "
-                                f"({mf.attrs.get(F.A_DATASET, '?')}), not {dataset_path}")
+        from vinedata.provenance import check_derived_of
+
+        open_masks(masks).close()  # a readable masks file, or one line naming its kind
+        check_derived_of(masks, dataset_path, dataset_sha256=digest)
         masks_info = {"masks": str(masks), "masks_sha256": sha256_file(masks)}
     record = {**p.to_dict(), **masks_info, "scans": ids,
               "class_source": "masks" if masks is not None else p.labels}

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from vinedata.cli_util import add_json, add_overwrite, print_json
+from vinedata.cli_util import add_json, add_overwrite, add_scans, add_workers, print_json
+
+PLY_SUBSETS = ("all", "cane", "cordon")
 
 
 def _nonneg_float(s: str) -> float:
@@ -38,13 +40,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="keep the stored initial poses (no ICP refinement)")
     p.add_argument("--pixel-step", type=int, default=1, metavar="N",
                    help="use every N-th pixel row and column (default: 1)")
-    p.add_argument("--workers", type=int, default=1, metavar="K", help="processes (default 1)")
-    p.add_argument("--scans", metavar="A:B", default=None,
-                   help="scan index range (Python slice) or comma-separated scan ids")
+    add_workers(p)
+    add_scans(p)
     p.add_argument("--ply-dir", metavar="DIR", default=None,
-                   help="also write SCAN_{all,cane,cordon}.ply files into DIR")
+                   help="also write SCAN_{all,cane,cordon}.ply files into DIR (created)")
+    p.add_argument("--ply-color", choices=("class", "image"), default="class",
+                   help="colour of the PLY points: the class palette of every figure, or the "
+                        "camera image's colour (default: class)")
     p.add_argument("--preview", metavar="DIR", default=None,
-                   help="also write a SCAN_cloud.png preview per scan into DIR")
+                   help="also write a SCAN_cloud.png preview per scan into DIR (created)")
     add_overwrite(p)
     add_json(p)
 
@@ -52,36 +56,51 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from vinedata.atomic import check_outputs
     from vinedata.clouds.export import export_ply, preview_png
     from vinedata.clouds.file import cloud_scan_ids, load_scan_cloud
     from vinedata.clouds.fusion import build_clouds
     from vinedata.errors import VineError
     from vinedata.parallel import install_interrupt_handlers
+    from vinedata.scans import select_scans
+    from vinedata.store import VineFile
 
     install_interrupt_handlers()
-    for d in (args.ply_dir, args.preview):
-        # figure and PLY folders are created, like `vine data show --out`; a missing parent
-        # is still an error (a typo should not silently build a tree elsewhere)
-        if d is not None and not Path(d).is_dir():
-            if Path(d).exists() or not Path(d).absolute().parent.is_dir():
-                raise VineError(f"{d}: not a folder, and its parent does not exist")
-            Path(d).mkdir()
-    if args.workers < 1:
-        raise VineError(f"--workers must be >= 1, got {args.workers}")
+    folders = [Path(d) for d in (args.ply_dir, args.preview) if d is not None]
+    for d in folders:
+        # PLY and preview folders are created (after the build), like `vine data show
+        # --out`; a missing parent is an error (a typo should not build a tree elsewhere)
+        if d.exists() and not d.is_dir():
+            raise VineError(f"{d}: exists and is not a folder")
+        if not d.exists() and not d.absolute().parent.is_dir():
+            raise VineError(f"{d}: not a folder, and its parent does not exist")
+    if folders:
+        # every output is known before any work: one refusal, the same rule as the clouds file
+        with VineFile(args.dataset) as vf:
+            ids = select_scans(vf.scan_ids, args.scans, where=str(args.dataset))
+        named = [Path(args.out)]
+        for sid in ids:
+            named += [Path(args.ply_dir) / f"{sid}_{subset}.ply"
+                      for subset in PLY_SUBSETS] if args.ply_dir else []
+            named += [Path(args.preview) / f"{sid}_cloud.png"] if args.preview else []
+        check_outputs(named, args.overwrite)
     out = build_clouds(args.dataset, args.out, masks=args.masks, scans=args.scans,
                        workers=args.workers, overwrite=args.overwrite,
                        labels=args.labels, disparity=args.disparity, dilate_px=args.dilate,
                        voxel_m=args.voxel, pixel_step=args.pixel_step,
                        overlap_ratio=args.overlap_ratio if args.overlap_ratio > 0 else None,
                        register=not args.no_icp)
-    summary = {"file": str(out), "scans": []}
+    for d in folders:
+        d.mkdir(exist_ok=True)
+    summary = {"out": str(out), "scans": []}
     for sid in cloud_scan_ids(out):
         c = load_scan_cloud(out, sid)
         files = []
         if args.ply_dir:
-            for subset in ("all", "cane", "cordon"):
+            for subset in PLY_SUBSETS:
                 files.append(str(export_ply(c, Path(args.ply_dir) / f"{sid}_{subset}.ply",
-                                            subset, overwrite=args.overwrite)))
+                                            subset, color_by=args.ply_color,
+                                            overwrite=args.overwrite)))
         if args.preview:
             files.append(str(preview_png(c, Path(args.preview) / f"{sid}_cloud.png",
                                          overwrite=args.overwrite)))

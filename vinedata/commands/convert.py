@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from vinedata.cli_util import add_json, add_overwrite, print_json
+from vinedata.cli_util import add_json, add_overwrite, add_scans, add_workers, print_json
 from vinedata.errors import VineError
 
 
@@ -73,7 +73,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pair-cameras", default=None, metavar="SPEC",
                    help="raw camera numbers of each pair (left,right); default 'side=0,1 down=2,3'")
     p.add_argument("--source", default="vine-stereo-144", help="root attribute 'source'")
-    p.add_argument("--workers", type=int, default=1, help="processes reading scans in parallel")
+    add_scans(p)
+    add_workers(p)
     p.add_argument("--strict", action="store_true",
                    help="stop at the first problem instead of skipping bad scans")
     add_overwrite(p)
@@ -104,13 +105,14 @@ def run(args: argparse.Namespace) -> int:
                   label_map=_mapping(args.label_map, "--label-map"),
                   pruning_columns=_mapping(args.pruning_columns, "--pruning-columns"),
                   pruning_unit=args.pruning_unit, source=args.source, workers=args.workers,
-                  strict=args.strict, overwrite=args.overwrite)
+                  scans=args.scans, strict=args.strict, overwrite=args.overwrite)
     for p in res.problems:
         sys.stderr.write(f"warning: {p}\n")
     for n in res.notes:
         sys.stderr.write(f"note: {n}\n")
-    summary = {"out": str(res.out), "scans": len(res.scans), "resumed": len(res.resumed),
-               "failed": res.failed, "problems": len(res.problems),
+    summary = {"out": str(res.out), "scans": len(res.scans), "scan_ids": res.scans,
+               "resumed": len(res.resumed), "failed": res.failed,
+               "problems": [str(p) for p in res.problems], "notes": list(res.notes),
                "input_mb": res.input_bytes / 1e6, "calibration": res.has_calibration}
     if args.json:
         print_json(summary)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from vinedata.cli_util import add_overwrite
+from vinedata.cli_util import add_json, add_overwrite, add_scans, add_workers, print_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -21,17 +21,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "or by scan id (default vine)")
     p.add_argument("--pair-cameras", default=None, metavar="SPEC",
                    help="raw camera numbers of each pair, e.g. 'side=0,1 down=2,3' (default)")
+    add_scans(p)
+    add_workers(p)
     add_overwrite(p)
+    add_json(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    from vinedata.release.export import export_raw
     from vinedata.commands.convert import parse_pair_cameras
+    from vinedata.parallel import install_interrupt_handlers
+    from vinedata.release.export import export_raw
 
+    install_interrupt_handlers()
     out = export_raw(args.dataset, args.outdir, naming=args.naming, labels=args.labels,
                      pruning_key=args.pruning_key,
                      pair_cameras=parse_pair_cameras(args.pair_cameras),
-                     overwrite=args.overwrite)
+                     overwrite=args.overwrite, scans=args.scans, workers=args.workers)
     n = sum(1 for p in out.rglob("*") if p.is_file())
-    print(f"{out}: {n} files ({args.naming} naming, {args.labels} labels)")
+    if args.json:
+        print_json({"out": str(out), "files": n, "naming": args.naming,
+                    "labels": args.labels})
+    else:
+        print(f"{out}: {n} files ({args.naming} naming, {args.labels} labels)")
     return 0

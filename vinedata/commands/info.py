@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from vinedata import format as F
 from vinedata.cli_util import add_json, print_json
@@ -27,8 +28,10 @@ def _dataset(s: dict) -> None:
     for sc in s["scans"]:
         sizes = "; ".join(f"{p} {v['image_size'][1]}x{v['image_size'][0]} "
                           f"({v['labelled_images']} labelled)" for p, v in sc["pairs"].items())
-        w = sc["attrs"].get("pruning_weight_kg")
-        print(f"  {sc['scan_id']}: {sizes}; pruning weight {w:.3f} kg")
+        w = sc["attrs"].get(F.A_PRUNING_WEIGHT)
+        known = isinstance(w, (int, float)) and math.isfinite(w)
+        print(f"  {sc['scan_id']}: {sizes}; pruning weight "
+              + (f"{w:.3f} kg" if known else "unknown"))
 
 
 def _masks(s: dict) -> None:

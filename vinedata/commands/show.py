@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import argparse
 
-from vinedata.cli_util import add_json, print_json
+from vinedata.cli_util import add_json, add_overwrite, print_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", help="dataset file (.h5)")
     p.add_argument("--scan", default=None, help="scan id (default: the first)")
-    p.add_argument("--out", required=True, help="folder for the PNGs (created)")
+    p.add_argument("--out", required=True,
+                   help="folder for the PNGs (created); existing figures of the scan are "
+                        "refused unless --overwrite")
     p.add_argument("--position", type=int, default=3, help="slider position shown large (0-6)")
+    add_overwrite(p)
     add_json(p)
 
 
@@ -27,7 +30,8 @@ def run(args: argparse.Namespace) -> int:
         if not ids:
             raise VineError(f"{args.file}: no scans")
         scan = ids[0]
-    paths = scan_figures(args.file, scan, args.out, position=args.position)
+    paths = scan_figures(args.file, scan, args.out, position=args.position,
+                         overwrite=args.overwrite)
     if args.json:
         print_json({"scan": scan, "figures": [str(p) for p in paths]})
     else:

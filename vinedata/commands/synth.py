@@ -4,17 +4,19 @@ from __future__ import annotations
 
 import argparse
 
-from vinedata.cli_util import add_json, add_overwrite, print_json
+from vinedata.cli_util import add_json, add_overwrite, add_workers, print_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("out", help="output dataset file (.h5)")
-    p.add_argument("--scans", type=int, default=8, help="number of scans (default 8)")
+    # here --scans is a count (scans are made, not chosen), as in `vine data synth` since v1
+    p.add_argument("--scans", type=int, default=8, metavar="N",
+                   help="number of scans to render (default 8)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--preset", default="small", choices=["small", "full", "test"],
                    help="image size and mesh detail: small 612x512 (default), full 2448x2048, "
                         "test (tiny, for unit tests)")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    add_workers(p)
     p.add_argument("--labelled-fraction", type=float, default=1.0,
                    help="fraction of images carrying labels (the real release: 91 of its "
                         "images); the others get mask 255 and no polygons (default 1)")
@@ -36,8 +38,8 @@ def run(args: argparse.Namespace) -> int:
                      progress=True)
     dt = time.perf_counter() - t0
     if args.json:
-        print_json({"file": str(out), "scans": args.scans, "seconds": dt,
-                    "seconds_per_scan": dt / args.scans})
+        print_json({"out": str(out), "scans": args.scans, "seed": args.seed,
+                    "preset": args.preset, "seconds": dt, "seconds_per_scan": dt / args.scans})
     else:
         print(f"wrote {out}: {args.scans} scans, preset {args.preset}, seed {args.seed} "
               f"({dt:.1f} s, {dt / args.scans:.2f} s/scan)")

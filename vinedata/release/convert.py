@@ -27,12 +27,13 @@ import numpy as np
 from vinedata import format as F
 from vinedata.atomic import atomic_path, check_writable
 from vinedata.errors import VineError
-from vinedata.parallel import map_jobs
+from vinedata.parallel import check_workers, map_jobs
 from vinedata.release.annotations import ImageLabels, LabelMap, load_annotations, rasterize_image
 from vinedata.release.calibration import DEFAULT_PAIR_CAMERAS, Calibration, load_calibration
 from vinedata.release.raw import (ANNOTATIONS_DIR, CALIBRATION_FILE, PRUNING_CSV, SCANS_CSV,
                                   Problem, RawScan, discover)
 from vinedata.release.tables import load_pruning
+from vinedata.scans import select_scans
 from vinedata.store import DatasetWriter, write_scan
 
 SOURCE = "vine-stereo-144"
@@ -245,17 +246,23 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
             pruning_columns: dict[str, str] | None = None,
             pruning_unit: str | None = None,
             source: str = SOURCE, workers: int = 1, strict: bool = False,
+            scans: str | list[str] | None = None,
             overwrite: bool = False, progress: bool = True,
             on_scan: Callable[[ScanResult], None] | None = None) -> ConvertResult:
     """Convert a raw tree into a dataset file; see the module docstring.
 
     Without `labels`, `pruning`, `scans_table` or `calibration`, the files export-raw
     writes are used when present (`annotations/`, `pruning.csv`, `scans.csv`,
-    `calibration.yaml`). `on_scan` is called after each scan is staged.
+    `calibration.yaml`). `scans` picks among the discovered scan ids (`A:B` or ids, as
+    `--scans` everywhere). `on_scan` is called after each scan is staged.
+
+    A run that is refused (`strict`, or no scan converts) removes the staging folder it
+    made; only an interrupted run (Ctrl-C, a crash, SIGKILL) leaves it, for resuming.
     """
     from vinedata.progress import progress as bar
 
     raw = Path(raw)
+    check_workers(workers)
     out = check_writable(out, overwrite)
     label_sources = [Path(p) for p in labels] if labels else (
         [raw / ANNOTATIONS_DIR] if (raw / ANNOTATIONS_DIR).is_dir() else [])
@@ -276,10 +283,12 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
         raise VineError(str(e)) from None
 
     problems: list[Problem] = []
-    scans, notes = discover(raw, exclude=[p for p in label_sources if p.is_dir()])
-    if not scans:
+    found, notes = discover(raw, exclude=[p for p in label_sources if p.is_dir()])
+    if not found:
         raise VineError(f"{raw}: no scans found (expected <scan>/{'stage1_extraction'}/000/"
                         "rectified_cam0_images/0.png or <scan>_cam0_0.png)")
+    chosen = set(select_scans([s.scan_id for s in found], scans, where=str(raw)))
+    raw_scans = [s for s in found if s.scan_id in chosen]
     index, ann_problems = load_annotations(label_sources, lmap)
     problems += ann_problems
     table = load_pruning(pruning, scans_table, dict(pruning_columns or {}), pruning_unit, problems)
@@ -288,7 +297,7 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
                      "built from this file (pass --calibration FILE, or --intrinsics and --baseline-m)")
     cam_of = {c: (pair, side) for pair, cams in pair_cameras.items()
               for side, c in zip(F.SIDES, cams)}
-    known = {s.scan_id for s in scans}
+    known = {s.scan_id for s in found}  # annotations of unselected scans are no problem
     for (sid, cam, pos), ann in sorted(index.items(), key=lambda kv: kv[0]):
         if sid not in known:
             problems.append(Problem(ann.source, f"annotation for scan {sid!r}, which is not in "
@@ -312,7 +321,7 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
               "pruning_columns": pruning_columns or {}, "pruning_unit": pruning_unit}
     stage = staging_dir(out)
     jobs = []
-    for s in scans:
+    for s in raw_scans:
         attrs = dict(table.scan_attrs.get(s.scan_id, {}))
         w = table.weight(s.scan_id)
         if w is None:
@@ -331,6 +340,7 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
     if strict and problems:
         raise VineError(f"{problems[0]} (and {len(problems) - 1} more problem(s); --strict)"
                         if len(problems) > 1 else f"{problems[0]} (--strict)")
+    made_stage = not stage.exists()
     stage.mkdir(exist_ok=True)
     results: list[ScanResult] = []
     total_bytes = 0
@@ -346,13 +356,19 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
                     raise VineError(f"{res.problems[0]} (--strict)")
                 if on_scan is not None:
                     on_scan(res)
+        staged = [r.scan_id for r in results if r.staged]
+        failed = [r.scan_id for r in results if not r.staged]
+        if not staged:
+            first = next((p for p in problems if p.fatal), None)
+            raise VineError(f"no scan could be converted{': ' + str(first) if first else ''}")
+    except VineError:
+        # refused, not interrupted: nothing to resume, so leave nothing behind (a folder an
+        # earlier interrupted run made is its own, kept for that run's resume)
+        if made_stage:
+            shutil.rmtree(stage, ignore_errors=True)
+        raise
     finally:
         pb.close()
-    staged = [r.scan_id for r in results if r.staged]
-    failed = [r.scan_id for r in results if not r.staged]
-    if not staged:
-        first = next((p for p in problems if p.fatal), None)
-        raise VineError(f"no scan could be converted{': ' + str(first) if first else ''}")
     with DatasetWriter(out, source=source, params=params, overwrite=overwrite,
                        created_by="vine data convert") as wr:
         scans_group = wr.h5.require_group(F.SCANS)

@@ -5,7 +5,10 @@ connection the next attempt asks for the rest with a Range request (a server tha
 ignores Range starts the file over). Attempts are retried with exponential backoff. A
 finished file is checked against its sha256 (from `--sha256` or a manifest in
 `sha256sum` format: `<hex>  <relative path>` per line); a file that fails the check is
-fetched again, and on a rerun files that pass are not fetched at all. Archives (.zip,
+fetched again, and on a rerun files that pass are not fetched at all. A file that never
+passes (or arrives twice with the same wrong checksum: then the checksum is what is wrong)
+is deleted, whether its checksum came from a manifest or from `--sha256`, and the error
+names the checksum that was expected and where it came from. Archives (.zip,
 .tar, .tar.gz, .tgz, .tar.bz2, .tar.xz) are extracted into a folder named after them.
 
 The release's address is not known to this code: it is linked from the lab's page
@@ -46,6 +49,7 @@ class Entry:
     name: str  # relative path under DEST
     url: str
     sha256: str | None
+    sha256_from: str = "the manifest's"  # where the checksum came from, for the error line
 
 
 @dataclass
@@ -264,7 +268,8 @@ def download(dest: str | os.PathLike, url: str | None = None, *, manifest: str |
             raise VineError(f"{url}: names no file")
         if sha256 is not None and not re.fullmatch(r"[0-9a-fA-F]{64}", sha256):
             raise VineError(f"--sha256 {sha256!r}: expected 64 hex digits")
-        entries = [Entry(_safe_name(name, url), url, sha256.lower() if sha256 else None)]
+        entries = [Entry(_safe_name(name, url), url, sha256.lower() if sha256 else None,
+                         "the --sha256 given,")]
     state = _load_state(dest)
     res = DownloadResult(dest=dest)
     for e in entries:
@@ -278,6 +283,7 @@ def download(dest: str | os.PathLike, url: str | None = None, *, manifest: str |
                 continue
             path.unlink()  # damaged or unverifiable: fetch again
             res.refetched.append(e.name)
+        seen: set[str] = set()
         for attempt in range(retries + 1):
             moved, resumed = fetch(e.url, part, retries=retries, backoff_s=backoff_s,
                                    timeout_s=timeout_s, progress=progress, desc=e.name)
@@ -290,9 +296,16 @@ def download(dest: str | os.PathLike, url: str | None = None, *, manifest: str |
             part.unlink()  # a corrupted transfer: the whole file again
             if e.name not in res.refetched:
                 res.refetched.append(e.name)
+            if digest in seen:
+                # the same bytes twice: the transfer is fine, the expected checksum is not
+                raise VineError(f"{e.url}: sha256 {digest} does not match {e.sha256_from} "
+                                f"{e.sha256}; the same bytes arrived twice, so check that "
+                                "checksum (the fetched file was deleted)")
+            seen.add(digest)
             if attempt == retries:
-                raise VineError(f"{e.url}: sha256 {digest} does not match the manifest's "
-                                f"{e.sha256} after {retries + 1} attempt(s)")
+                raise VineError(f"{e.url}: sha256 {digest} does not match {e.sha256_from} "
+                                f"{e.sha256} after {retries + 1} attempt(s) (the fetched "
+                                "file was deleted)")
             time.sleep(backoff_s * 2 ** attempt)
         os.replace(part, path)
         res.fetched.append(e.name)

@@ -11,6 +11,7 @@ import math
 import os
 import shutil
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -37,15 +38,101 @@ def _polygons_for(reader, pair: str, pos: int) -> list[dict]:
     return mask_to_polygons(np.where(mask == F.UNLABELLED, 0, mask))
 
 
+@dataclass
+class _ScanJob:
+    """One scan's share of an export (picklable, for the process pool)."""
+
+    dataset: str
+    scan_id: str
+    index: int  # in the dataset's scan order: vine ids V001, V002, ... stay the same
+    tmp: Path
+    naming: str
+    labels: str
+    pruning_key: str
+    pair_cameras: dict[str, tuple[int, int]]
+
+
+def _export_scan(job: _ScanJob) -> dict:
+    """Write one scan's images, disparities and annotations; return its table rows."""
+    from vinedata.store import VineFile
+
+    sid, tmp, naming, labels = job.scan_id, job.tmp, job.naming, job.labels
+    if parse_image_name(flat_image_name(sid, 0, 0)) != (sid, 0, 0) or "/" in sid:
+        raise VineError(f"{job.dataset}: scan id {sid!r} cannot be a raw folder name")
+    ann_dir = tmp / ANNOTATIONS_DIR
+    flat_dir = tmp / FLAT_DIR
+    coco_images: list = []
+    cameras: dict[str, F.Camera] = {}
+    with VineFile(job.dataset, kind="dataset") as vf:
+        r = vf.scan(sid)
+        for pair in r.pairs:
+            cams = job.pair_cameras[pair]
+            for side, cam in zip(F.SIDES, cams):
+                stack = r.image(pair, side)
+                for pos in range(stack.shape[0]):
+                    p = (nested_image(tmp, sid, cam, pos) if naming == "nested"
+                         else flat_dir / flat_image_name(sid, cam, pos))
+                    p.parent.mkdir(parents=True, exist_ok=True)
+                    if not cv2.imwrite(str(p), np.ascontiguousarray(stack[pos][..., ::-1])):
+                        raise VineError(f"{p}: could not write PNG")
+            if r.has_disparity(pair):
+                disp = r.disparity(pair)
+                for pos in range(disp.shape[0]):
+                    p = (nested_disparity(tmp, sid, cams, pos) if naming == "nested"
+                         else flat_dir / flat_disparity_name(sid, cams, pos))
+                    p.parent.mkdir(parents=True, exist_ok=True)
+                    np.save(p, disp[pos].astype(np.float32))
+            flags = r.labelled(pair)
+            shape = r.image_shape(pair)
+            for pos in np.nonzero(flags)[0]:
+                pos = int(pos)
+                name = (nested_image(tmp, sid, cams[0], pos).relative_to(tmp).as_posix()
+                        if naming == "nested" else flat_image_name(sid, cams[0], pos))
+                if labels == "coco":
+                    coco_images.append((name, shape, _polygons_for(r, pair, pos)))
+                elif labels == "labelme":
+                    stem = flat_image_name(sid, cams[0], pos)[:-4]
+                    doc = labelme_document(name, shape, _polygons_for(r, pair, pos))
+                    (ann_dir / f"{stem}.json").write_text(json.dumps(doc))
+                else:
+                    p = ann_dir / "masks" / flat_image_name(sid, cams[0], pos)
+                    p.parent.mkdir(exist_ok=True)
+                    cv2.imwrite(str(p), colour_mask_bgr(r.labels(pair, pos)))
+            if r.has_camera(pair):
+                cameras[pair] = r.camera(pair)
+        vine = f"V{job.index + 1:03d}"
+        row = {"scan": sid, "vine_id": vine, "row": "R1"}
+        for k, v in r.attrs.items():
+            if k in row or k == F.A_PRUNING_WEIGHT or isinstance(v, (bool, np.bool_)):
+                continue
+            if isinstance(v, (int, float, np.integer, np.floating)):
+                row[k] = repr(float(v))
+        w = r.pruning_weight_kg
+    pruning_row = None
+    if not math.isnan(w):
+        # the field table is in pounds (US growers' unit), as a real one may be
+        pruning_row = {("Vine" if job.pruning_key == "vine" else "Scan"):
+                       (vine if job.pruning_key == "vine" else sid),
+                       "Pruning Weight (lb)": repr(w / LB_KG)}
+    return {"scan_id": sid, "coco": coco_images, "row": row, "pruning": pruning_row,
+            "cameras": cameras}
+
+
 def export_raw(dataset: str | os.PathLike, outdir: str | os.PathLike, naming: str = "nested",
                labels: str = "coco", pruning_key: str = "vine",
                pair_cameras: dict[str, tuple[int, int]] | None = None,
-               overwrite: bool = False, progress: bool = True) -> Path:
+               overwrite: bool = False, progress: bool = True,
+               scans: str | list[str] | None = None, workers: int = 1) -> Path:
     """Write a dataset in the lab's raw layout, with annotations, pruning CSV and calibration.
 
-    The tree is built in a temporary folder beside `outdir` and renamed into place.
+    `scans` picks scans as `--scans` does everywhere; `workers` processes write them. The
+    tree is built in a temporary folder beside `outdir` and renamed into place.
     """
+    from contextlib import closing
+
+    from vinedata.parallel import check_workers, map_jobs
     from vinedata.progress import progress as bar
+    from vinedata.scans import select_scans
     from vinedata.store import VineFile
 
     if naming not in ("nested", "flat"):
@@ -54,82 +141,40 @@ def export_raw(dataset: str | os.PathLike, outdir: str | os.PathLike, naming: st
         raise VineError(f"labels {labels!r}: expected coco, labelme or colour")
     if pruning_key not in ("vine", "scan"):
         raise VineError(f"pruning key {pruning_key!r}: expected vine or scan")
+    check_workers(workers)
     pair_cameras = dict(pair_cameras or DEFAULT_PAIR_CAMERAS)
     out = Path(outdir)
     if out.exists() and not (overwrite or (out.is_dir() and not any(out.iterdir()))):
         raise VineError(f"{out} exists; pass --overwrite to replace it")
     if not out.parent.is_dir():
         raise VineError(f"output folder {out.parent} does not exist")
-    vf = VineFile(dataset, kind="dataset")
-    if not len(vf):
+    with VineFile(dataset, kind="dataset") as vf:
+        all_ids = vf.scan_ids
+    if not all_ids:
         raise VineError(f"{dataset}: no scans to export")
+    chosen = select_scans(all_ids, scans, where=str(dataset))
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent))
     try:
         ann_dir = tmp / ANNOTATIONS_DIR
         ann_dir.mkdir()
+        jobs = [_ScanJob(str(dataset), sid, all_ids.index(sid), tmp, naming, labels,
+                         pruning_key, pair_cameras) for sid in chosen]
         coco_images: list = []
         scan_rows, pruning_rows = [], []
         cameras: dict[str, F.Camera] = {}
         scan_cameras: dict[str, dict[str, F.Camera]] = {}
-        for i, r in enumerate(bar(vf.scans(), total=len(vf), desc="export-raw",
-                                  unit="scan", disable=not progress)):
-            sid = r.scan_id
-            if parse_image_name(flat_image_name(sid, 0, 0)) != (sid, 0, 0) or "/" in sid:
-                raise VineError(f"{dataset}: scan id {sid!r} cannot be a raw folder name")
-            flat_dir = tmp / FLAT_DIR
-            for pair in r.pairs:
-                cams = pair_cameras[pair]
-                for side, cam in zip(F.SIDES, cams):
-                    stack = r.image(pair, side)
-                    for pos in range(stack.shape[0]):
-                        p = (nested_image(tmp, sid, cam, pos) if naming == "nested"
-                             else flat_dir / flat_image_name(sid, cam, pos))
-                        p.parent.mkdir(parents=True, exist_ok=True)
-                        if not cv2.imwrite(str(p), np.ascontiguousarray(stack[pos][..., ::-1])):
-                            raise VineError(f"{p}: could not write PNG")
-                if r.has_disparity(pair):
-                    disp = r.disparity(pair)
-                    for pos in range(disp.shape[0]):
-                        p = (nested_disparity(tmp, sid, cams, pos) if naming == "nested"
-                             else flat_dir / flat_disparity_name(sid, cams, pos))
-                        p.parent.mkdir(parents=True, exist_ok=True)
-                        np.save(p, disp[pos].astype(np.float32))
-                flags = r.labelled(pair)
-                shape = r.image_shape(pair)
-                for pos in np.nonzero(flags)[0]:
-                    pos = int(pos)
-                    name = (nested_image(tmp, sid, cams[0], pos).relative_to(tmp).as_posix()
-                            if naming == "nested" else flat_image_name(sid, cams[0], pos))
-                    if labels == "coco":
-                        coco_images.append((name, shape, _polygons_for(r, pair, pos)))
-                    elif labels == "labelme":
-                        stem = flat_image_name(sid, cams[0], pos)[:-4]
-                        doc = labelme_document(name, shape, _polygons_for(r, pair, pos))
-                        (ann_dir / f"{stem}.json").write_text(json.dumps(doc))
-                    else:
-                        p = ann_dir / "masks" / flat_image_name(sid, cams[0], pos)
-                        p.parent.mkdir(exist_ok=True)
-                        cv2.imwrite(str(p), colour_mask_bgr(r.labels(pair, pos)))
-                if r.has_camera(pair):
-                    cam = r.camera(pair)
+        with closing(map_jobs(_export_scan, jobs, workers)) as done:
+            for res in bar(done, total=len(jobs), desc="export-raw", unit="scan",
+                           disable=not progress):
+                coco_images += res["coco"]
+                scan_rows.append(res["row"])
+                if res["pruning"] is not None:
+                    pruning_rows.append(res["pruning"])
+                for pair, cam in res["cameras"].items():
                     if pair not in cameras:
                         cameras[pair] = cam
-                    else:  # the rig is the first scan's; others only where they differ
-                        scan_cameras.setdefault(sid, {})[pair] = cam
-            vine = f"V{i + 1:03d}"
-            row = {"scan": sid, "vine_id": vine, "row": "R1"}
-            for k, v in r.attrs.items():
-                if k in row or k == F.A_PRUNING_WEIGHT or isinstance(v, (bool, np.bool_)):
-                    continue
-                if isinstance(v, (int, float, np.integer, np.floating)):
-                    row[k] = repr(float(v))
-            scan_rows.append(row)
-            w = r.pruning_weight_kg
-            if not math.isnan(w):
-                # the field table is in pounds (US growers' unit), as a real one may be
-                pruning_rows.append({("Vine" if pruning_key == "vine" else "Scan"):
-                                     (vine if pruning_key == "vine" else sid),
-                                     "Pruning Weight (lb)": repr(w / LB_KG)})
+                    else:  # the rig is the first scan's; the other scans' are listed per scan
+                        scan_cameras.setdefault(res["scan_id"], {})[pair] = cam
         if labels == "coco":
             (ann_dir / "instances_default.json").write_text(json.dumps(coco_document(coco_images)))
         elif labels == "colour":
@@ -141,7 +186,6 @@ def export_raw(dataset: str | os.PathLike, outdir: str | os.PathLike, naming: st
         if cameras:
             save_calibration(tmp / CALIBRATION_FILE,
                              Calibration(cameras, pair_cameras, scan_cameras))
-        vf.close()
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)

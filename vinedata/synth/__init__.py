@@ -21,7 +21,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from vinedata import format as F
-from vinedata.parallel import check_stop, map_jobs
+from vinedata.parallel import check_stop, check_workers, map_jobs
 
 GENERATOR_VERSION = 1
 
@@ -197,8 +197,7 @@ def synthesize(out: str | os.PathLike, n_scans: int, seed: int, preset: str = "s
 
     if n_scans < 1:
         raise VineError(f"--scans must be at least 1, got {n_scans}")
-    if workers < 1:
-        raise VineError(f"--workers must be at least 1, got {workers}")
+    check_workers(workers)
     out = check_writable(out, overwrite)
     params = preset_params(preset, **overrides)
     plan = labelled_plan(n_scans, seed, labelled_fraction)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from vinedata.cli_util import add_json, print_json
+from vinedata.cli_util import add_json, add_overwrite, add_scans, add_workers, print_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -25,22 +25,35 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--test-size", type=float, default=0.3, help="test fraction (default 0.3)")
     p.add_argument("--seed", type=int, default=0, help="seed of the splits")
     p.add_argument("--out", help="folder for the figures (drop-one bars, predicted vs measured)")
+    add_scans(p)
+    add_workers(p)
+    add_overwrite(p)
     add_json(p)
 
 
 def _row(name: str, s: dict) -> str:
-    return (f"  {name:<36} {s['r2_mean']:6.3f} ± {s['r2_std']:.3f}   "
+    pooled = s.get("r2_pooled")
+    pooled = "     -" if pooled is None or pooled != pooled else f"{pooled:6.3f}"
+    return (f"  {name:<36} {s['r2_mean']:9.3f} ± {s['r2_std']:<9.3f} {pooled:>9}   "
             f"{s['rmse_mean']:6.3f} ± {s['rmse_std']:.3f}")
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
     from vinedata.progress import progress
 
+    from skeleton.commands._common import collected_warnings, warning_lines
     from skeleton.vigor.report import vigor_report
 
-    r = vigor_report(args.dataset, args.clouds, args.skeletons, args.masks, args.source,
-                     args.predicted_clouds, args.predicted_skeletons, args.folds,
-                     args.test_size, args.seed, args.method, args.out, progress)
+    with collected_warnings() as caught:
+        r = vigor_report(args.dataset, args.clouds, args.skeletons, args.masks, args.source,
+                         args.predicted_clouds, args.predicted_skeletons, args.folds,
+                         args.test_size, args.seed, args.method, args.out, progress,
+                         scans=args.scans, workers=args.workers, overwrite=args.overwrite)
+    # notes go to stderr (stdout holds the table, or the one JSON document)
+    for w in dict.fromkeys([*r["warnings"], *warning_lines(caught)]):
+        sys.stderr.write(f"vine vigor evaluate: WARNING: {w}\n")
     if args.json:
         print_json(r)
         return 0
@@ -48,7 +61,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"{r['n_vines']} vines, {r['folds']} random splits "
           f"({1 - r['test_size']:.0%}/{r['test_size']:.0%}), seed {r['seed']}; pruning weight "
           f"{pw['mean']:.3f} ± {pw['std']:.3f} kg ({pw['min']:.3f}-{pw['max']:.3f})")
-    head = f"  {'method':<36} {'R² (mean ± std)':>15}   {'RMSE kg (mean ± std)':>20}"
+    head = (f"  {'method':<36} {'R² per split (mean ± std)':>25} {'pooled R²':>9}   "
+            f"{'RMSE kg (mean ± std)':>20}")
+    if r["warnings"]:
+        print(f"R² unreliable: {r['n_test']} test vines per split (see the warning on stderr)")
     for name, s in r["sources"].items():
         inp = s["inputs"]
         print(f"\n{name} masks: masks {inp['masks']}; clouds {inp['clouds']}; "

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from vinedata.cli_util import add_json, add_overwrite, print_json
+from vinedata.cli_util import add_json, add_overwrite, add_scans, add_workers, print_json
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -19,6 +19,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--points", type=int, default=4096,
                    help="size of the resampled cane+cordon cloud per vine (default 4096)")
     p.add_argument("--seed", type=int, default=0, help="seed of the resampling")
+    add_scans(p)
+    add_workers(p)
     add_overwrite(p)
     add_json(p)
 
@@ -29,7 +31,8 @@ def run(args: argparse.Namespace) -> int:
 
     s = export_pruning_weight(args.dataset, args.clouds, args.out, skeletons=args.skeletons,
                               n_points=args.points, seed=args.seed, method=args.method,
-                              masks=args.masks, overwrite=args.overwrite, progress=progress)
+                              masks=args.masks, overwrite=args.overwrite, progress=progress,
+                              scans=args.scans, workers=args.workers)
     if args.json:
         print_json(s)
         return 0
