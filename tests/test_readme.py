@@ -92,16 +92,31 @@ def test_readme_has_console_examples_written_as_runnable_commands():
         assert "training/configs/" not in ex and "checkpoints/unet" not in ex, ex  # by name
 
 
-@pytest.mark.parametrize("example", [_case(e) for e in EXAMPLES])
-def test_readme_example_runs_as_written(example, workdir):
+_RAN: set[int] = set()  # README examples already run in the module's workdir
+
+
+def _run_example(i: int, workdir) -> None:
+    example = EXAMPLES[i]
     env = dict(os.environ, MPLBACKEND="Agg", HF_HUB_OFFLINE="1")
     t0 = time.perf_counter()
     r = subprocess.run(_vine() + _argv(example)[1:], cwd=workdir, env=env, capture_output=True,
                        text=True, timeout=1800)
     dt = time.perf_counter() - t0
     sys.stderr.write(f"{dt:6.1f} s  $ {example}\n")
+    _RAN.add(i)
     assert r.returncode == 0, f"$ {example}\nexit {r.returncode}\n{r.stderr[-3000:]}"
     assert "Traceback" not in r.stderr, r.stderr[-3000:]
+
+
+@pytest.mark.parametrize("example", [_case(e) for e in EXAMPLES])
+def test_readme_example_runs_as_written(example, workdir):
+    # The examples build on each other (synth, then clouds, ...). When only the slow ones
+    # are selected (`pytest -m slow`, as CI's second step), the earlier ones run first.
+    i = EXAMPLES.index(example)
+    for j in range(i):
+        if j not in _RAN:
+            _run_example(j, workdir)
+    _run_example(i, workdir)
 
 
 def test_fit_names_the_checkpoint_folder_the_readme_uses():
