@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vinedata.atomic import atomic_path
+from vinedata.figures import save_png
 
 from skeleton.model import Skeleton
 
@@ -109,11 +109,7 @@ def skeleton_png(sk: Skeleton, out: str | os.PathLike, cloud: np.ndarray | None 
     fig.suptitle(f"{head}: {len(sk.edges)} segments, {sk.n_clusters} clusters, "
                  f"{sk.length_m:.2f} m" + (f", {len(cloud)} points shown" if cloud is not None else ""))
     fig.tight_layout()
-    out = Path(out)
-    with atomic_path(out, overwrite=overwrite) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
-    return out
+    return save_png(fig, out, overwrite)
 
 
 def overlay_legend(rgb: np.ndarray) -> np.ndarray:

@@ -114,9 +114,9 @@ def plot(rows: list[dict], path: Path, title: str = "") -> Path:
     if title:
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    from vinedata.figures import save_png
+
+    return save_png(fig, path, overwrite=True, dpi=120)  # a study folder is rewritten whole
 
 
 def compare(data: str, out: str | Path, models: Sequence[str] = MODELS,

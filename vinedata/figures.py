@@ -26,13 +26,24 @@ def _plt():
     return plt
 
 
-def _save(fig, path: Path, overwrite: bool = False) -> Path:
+def save_png(fig, path: str | os.PathLike, overwrite: bool = False, **savefig_kw) -> Path:
+    """Write a matplotlib figure as PNG through the one atomic writer, then close it.
+
+    Every PNG the project writes goes through here (previews, overlays, study figures).
+    """
+    import matplotlib.pyplot as plt
+
     from vinedata.atomic import atomic_path
 
+    path = Path(path)
     with atomic_path(path, overwrite=overwrite) as tmp:
-        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
-    _plt().close(fig)
+        fig.savefig(tmp, format="png", **savefig_kw)
+    plt.close(fig)
     return path
+
+
+def _save(fig, path: Path, overwrite: bool = False) -> Path:
+    return save_png(fig, path, overwrite, dpi=110, bbox_inches="tight")
 
 
 def mask_overlay(image: np.ndarray, mask: np.ndarray, alpha: float = 0.55) -> np.ndarray:

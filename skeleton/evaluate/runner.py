@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import csv
 import glob
-import io
 import json
 import math
 import time
@@ -355,13 +354,9 @@ def plot_comparison(ev: Evaluation, path, overwrite: bool = False) -> Path:
         axes[1].legend(handles=method_legend(methods), fontsize=7, loc="best")
     fig.suptitle(f"Skeletons across methods ({n} scans; a dot per scan)")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=130)
-    plt.close(fig)
-    path = Path(path)
-    with atomic_path(path, overwrite=overwrite) as tmp:
-        tmp.write_bytes(buf.getvalue())
-    return path
+    from vinedata.figures import save_png
+
+    return save_png(fig, path, overwrite, dpi=130)
 
 
 def write_outputs(ev: Evaluation, out_dir, overwrite: bool = False) -> dict[str, str]:

@@ -194,19 +194,9 @@ R2_AXIS = (-1.0, 1.0)  # below -1 a model is far worse than the mean: no need to
 
 
 def _save(fig, path: str | os.PathLike, overwrite: bool) -> Path:
-    import io
+    from vinedata.figures import save_png
 
-    import matplotlib.pyplot as plt
-
-    from vinedata.atomic import atomic_path
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
-    path = Path(path)
-    with atomic_path(path, overwrite=overwrite) as tmp:
-        tmp.write_bytes(buf.getvalue())
-    return path
+    return save_png(fig, path, overwrite, dpi=120)
 
 
 def clip_r2(mean: np.ndarray, std: np.ndarray, axis: tuple[float, float] = R2_AXIS

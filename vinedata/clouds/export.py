@@ -54,7 +54,6 @@ def preview_png(cloud: ScanCloud, out: str | os.PathLike, max_points: int = 150_
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from vinedata.atomic import atomic_path
 
     rng = np.random.default_rng(0)
     idx = np.arange(len(cloud))
@@ -74,11 +73,9 @@ def preview_png(cloud: ScanCloud, out: str | os.PathLike, max_points: int = 150_
     axes[1].legend(handles=legend_handles(np.unique(cls)), loc="upper right", fontsize=8)
     fig.suptitle(f"scan {cloud.scan_id}: {len(cloud)} points")
     fig.tight_layout()
-    out = Path(out)
-    with atomic_path(out, overwrite) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
-    return out
+    from vinedata.figures import save_png
+
+    return save_png(fig, out, overwrite, dpi=110)
 
 
 __all__ = ["COLOR_BY", "SUBSETS", "export_ply", "preview_png"]
