@@ -21,7 +21,7 @@ from vinedata.validate import validate
 from vinedata.store import DatasetWriter
 from vinedata.testing import tiny_scan
 
-EXACT = dict(register=False, voxel_m=0.0, overlap_ratio=None)
+EXACT = dict(register=False, voxel_m=0.0, overlap_ratio=None, silhouette_share=None)
 
 
 def _write(path, scans):
@@ -294,7 +294,7 @@ def _synth_eval(path, sid, **kw):
 
 
 def test_synthetic_scan_registration_and_cane_accuracy(synth_h5):
-    res, before, after, d, d_rel = _synth_eval(synth_h5, "scan000")
+    res, before, after, d, d_rel = _synth_eval(synth_h5, "scan000", disparity="truth")
     # ICP makes the 14 cameras agree with each other far better than the stored poses ...
     assert after["relative_translation_m"].mean() < 0.3 * before["relative_translation_m"].mean()
     assert after["relative_rotation_deg"].mean() < 0.5 * before["relative_rotation_deg"].mean()

@@ -230,9 +230,9 @@ def test_validators_by_kind_and_root_contract(kinds, tmp_path):
     with h5py.File(odd, "r+") as f:
         f.attrs[F.A_KIND] = F.KIND_MASKS
         del f.attrs[F.A_DATASET_SHA256]
-        f.attrs[F.A_VERSION] = 2
+        f.attrs[F.A_VERSION] = 3
     problems = validate(odd)
-    assert "/: attribute version=2, expected 1" in problems
+    assert "/: attribute version=3, expected 2" in problems
     assert "/: attribute dataset_sha256 missing in a 'masks' file" in problems
 
 
@@ -244,7 +244,7 @@ def test_cli_check_and_info_on_every_kind(kinds, tmp_path, capsys):
         assert capsys.readouterr().out.strip() == f"{path}: ok"
         assert main(["data", "info", str(path)]) == 0, kind
         out = capsys.readouterr().out
-        assert out.startswith(f"{path}: {kind} file, vinedata v1") and "2" in out.splitlines()[1]
+        assert out.startswith(f"{path}: {kind} file, vinedata v{F.VERSION}") and "2" in out.splitlines()[1]
         assert main(["data", "info", str(path), "--json"]) == 0
         import json
 

@@ -148,8 +148,31 @@ def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.n
     return np.linalg.norm(p[:, None, :] - closest, axis=2)
 
 
+def test_stored_disparity_is_the_matchers_estimate_not_the_truth(synth_h5):
+    """disparity/ holds what a release holds: a matcher's estimate, made from the images."""
+    from vinedata.clouds.stereo import depth_to_disparity, match_disparity
+
+    vf = VineFile(synth_h5)
+    assert vf.attrs[F.A_PARAMS]["matcher"]["block_size"] == 5
+    s = vf.scan("scan000")
+    for pair in F.PAIRS:
+        cam = s.camera(pair)
+        for k in (0, 6):
+            stored = s.disparity(pair, k)
+            again = match_disparity(s.image(pair, "left", k), s.image(pair, "right", k), cam.fx,
+                                    cam.baseline_m)
+            assert np.array_equal(np.isnan(stored), np.isnan(again))
+            assert np.allclose(stored, again, equal_nan=True)
+            true = depth_to_disparity(s.truth_depth(pair, k), cam.fx, cam.baseline_m)
+            both = np.isfinite(stored) & np.isfinite(true)
+            assert 0 < np.median(np.abs(stored[both] - true[both])) < 1.0  # close, not equal
+
+
 def test_true_disparity_reprojects_onto_true_surfaces(synth_h5):
-    """Cane pixels' disparity, back-projected with the true cameras, lies on the cane."""
+    """Cane pixels' true disparity (fx*B/truth/depth), back-projected with the true cameras,
+    lies on the cane."""
+    from vinedata.clouds.stereo import depth_to_disparity
+
     s = VineFile(synth_h5).scan("scan000")
     sk = s.truth_skeleton()
     errors, per_metre = [], []
@@ -158,7 +181,7 @@ def test_true_disparity_reprojects_onto_true_surfaces(synth_h5):
         poses = s.truth_poses(pair)
         Kinv = np.linalg.inv(cam.K)
         for k in (0, 3, 6):
-            disp = s.disparity(pair, k)
+            disp = depth_to_disparity(s.truth_depth(pair, k), cam.fx, cam.baseline_m)
             cls = s.truth_classes(pair, k)
             inst = s.truth_instances(pair, k)
             v, u = np.nonzero((cls == F.CANE) & np.isfinite(disp))

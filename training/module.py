@@ -53,15 +53,20 @@ class SegModule(L.LightningModule):
         input_scale: the downscaling the model was trained at; predict applies it to
             full-size images and upsamples the logits back.
         class_names: names for the logs (the vinedata classes by default).
+        init_weights: start from the network weights of this checkpoint (a path or a shipped
+            name such as "unet-synth"; same architecture and classes) instead of random
+            ones: fine-tuning our own model, never a download.
     """
 
     def __init__(self, arch: str = "unet", num_classes: int = len(F.CLASSES),
                  arch_kwargs: dict | None = None, lr: float = 2e-3, weight_decay: float = 1e-4,
                  class_weights: list[float] | None = None, input_scale: float = 0.5,
-                 class_names: list[str] | None = None):
+                 class_names: list[str] | None = None, init_weights: str | None = None):
         super().__init__()
         self.save_hyperparameters()
         self.net = create_model(arch, num_classes, **(arch_kwargs or {}))
+        if init_weights:
+            self._load_initial(init_weights)
         self.stride = int(getattr(self.net, "stride", 32))
         self.class_names = list(class_names or (F.CLASSES if num_classes == len(F.CLASSES)
                                                 else [f"class{i}" for i in range(num_classes)]))
@@ -74,6 +79,19 @@ class SegModule(L.LightningModule):
                                     for s in STAGES})
         self.return_probabilities = False
         self.last_scores: dict[str, dict] = {}
+
+    def _load_initial(self, name: str) -> None:
+        from training.shipped import resolve_checkpoint
+
+        path = resolve_checkpoint(name)
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        sd = {k.removeprefix("net."): v.float() for k, v in ck.get("state_dict", {}).items()
+              if k.startswith("net.")}
+        missing, unexpected = self.net.load_state_dict(sd, strict=False)
+        if missing or unexpected or not sd:
+            raise ValueError(f"init_weights {name}: its network does not match this "
+                             f"{self.hparams.arch} ({len(missing)} missing, {len(unexpected)} "
+                             f"unexpected tensors)")
 
     # -- the network --------------------------------------------------------------------------
     def forward(self, image: torch.Tensor) -> torch.Tensor:

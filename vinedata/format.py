@@ -1,10 +1,10 @@
-"""The vinedata HDF5 format, version 1: every name, dtype, shape and chunking, in one place.
+"""The vinedata HDF5 format, version 2: every name, dtype, shape and chunking, in one place.
 
 Writers and readers use the names defined here and never spell a path string twice.
 
 Layout (DESIGN.md, "Dataset file"):
 
-    /                       attrs: format="vinedata", version=1, source, classes (JSON list),
+    /                       attrs: format="vinedata", version=2, source, classes (JSON list),
                                    params (JSON), created_by
     /scans/<scan_id>        attrs: pruning_weight_kg (NaN if unknown), pole_distance_m, ...
         cameras/<pair>      K (3,3) float64 rectified intrinsics; poses (7,4,4) float64
@@ -12,14 +12,20 @@ Layout (DESIGN.md, "Dataset file"):
                             attrs baseline_m, height, width
         images/<pair>/left  uint8 (7,H,W,3), one image per chunk, compressed
         images/<pair>/right uint8 (7,H,W,3)
-        disparity/<pair>    float32 (7,H,W) pixels, NaN invalid (optional)
+        disparity/<pair>    float32 (7,H,W) pixels, NaN invalid (optional): *estimated* by
+                            a stereo matcher, never the truth: a release's is the lab's; a
+                            synthetic scan's is `vinedata.clouds.stereo.match_disparity` run
+                            on its rendered pair (its parameters in the root params, key
+                            "matcher")
         labels/<pair>       uint8 (7,H,W) class ids, 255 = unlabelled; attr labelled (7,) bool
         polygons/<pair>     vlen str (7,): per image a JSON list of polygons ("" = none)
         truth/              synthetic only:
             skeleton/{nodes (N,3) f64, edges (M,2) i64, radius (M,) f64, edge_class (M,) u8,
                       cane_age (M,) i8, cane_id (M,) i32, vine_offset (M,) i8}
             classes/<pair>  uint8 (7,H,W); instances/<pair> int32 (7,H,W);
-            depth/<pair>    float32 (7,H,W) z-depth in metres along the optical axis (inf = none)
+            depth/<pair>    float32 (7,H,W) z-depth in metres along the optical axis (inf = none);
+                            the true disparity is fx * baseline_m / depth (`vine data clouds
+                            --disparity truth`, an oracle ablation)
             poses/<pair>    float64 (7,4,4) true camera-to-world
 
 Derived files (root attr kind, one of KINDS, plus dataset and dataset_sha256 of the file
@@ -49,7 +55,25 @@ from typing import Any
 import numpy as np
 
 FORMAT = "vinedata"
-VERSION = 1
+VERSION = 2
+# what changed at each version, for the error that meets an older file
+VERSION_CHANGES = {
+    1: "version 1 synthetic files stored the TRUE disparity in disparity/ (an oracle input) "
+       "and its clouds files lack the measured pole distance; make it again with the command "
+       "that wrote it (vine data synth / convert, then the derived files)",
+}
+
+
+def version_problem(version) -> str | None:
+    """None for a readable version, else one sentence on why this one is not."""
+    try:
+        v = int(version)
+    except (TypeError, ValueError):
+        return f"unsupported format version {version!r} (this code reads version {VERSION})"
+    if v == VERSION:
+        return None
+    why = VERSION_CHANGES.get(v)
+    return (f"format version {v}, this code reads version {VERSION}" + (f": {why}" if why else ""))
 
 CLASSES: tuple[str, ...] = ("background", "cane", "cordon", "post", "leaf", "sign")
 CLASS_ID = {name: i for i, name in enumerate(CLASSES)}

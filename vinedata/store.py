@@ -182,10 +182,9 @@ class VineFile:
         fmt = f.attrs.get(F.A_FORMAT)
         if fmt != F.FORMAT:
             raise FormatError(f"{self.path}: not a vinedata file (format attribute is {fmt!r})")
-        version = f.attrs.get(F.A_VERSION)
-        if version != F.VERSION:
-            raise FormatError(f"{self.path}: unsupported format version {version!r} "
-                              f"(this code reads version {F.VERSION})")
+        problem = F.version_problem(f.attrs.get(F.A_VERSION))
+        if problem:
+            raise FormatError(f"{self.path}: {problem}")
         if kind is not None and f.attrs.get(F.A_KIND, F.KIND_DATASET) != kind:
             raise FormatError(f"{self.path}: is a {f.attrs.get(F.A_KIND, F.KIND_DATASET)!r} file, "
                               f"expected {kind!r}")
@@ -367,6 +366,10 @@ def open_derived(path: str | os.PathLike, kind: str, expected: str) -> h5py.File
     if fmt != F.FORMAT or got != kind:
         f.close()
         raise FormatError(f"{path}: not a {kind} file (format {fmt!r}, kind {got!r}; {expected})")
+    problem = F.version_problem(f.attrs.get(F.A_VERSION))
+    if problem:
+        f.close()
+        raise FormatError(f"{path}: {problem}")
     return f
 
 

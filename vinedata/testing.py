@@ -141,7 +141,13 @@ def write_vine_files(tmp_path, n: int = 8, masks: bool = True) -> dict:
                                   np.full(len(post), F.POST)]).astype(np.uint8)
             # through the clouds writer, so the shared reader sees the full layout
             n_pts = len(pts)
-            write_scan_cloud(c, sid, {"points": pts, "classes": cls,
+            # the pole record `vine data clouds` measures (vinedata.clouds.pole), constructed
+            # equal to the dataset's attribute so the features' known answers hold either way
+            with h5py.File(ds, "r") as d:
+                pole = float(d[F.scan_path(sid)].attrs[F.A_POLE_DISTANCE])
+            info = {"pole": {F.A_POLE_DISTANCE: pole, "method": "constructed",
+                             "n_post_points": int(len(post))}}
+            write_scan_cloud(c, sid, {"info": info, "points": pts, "classes": cls,
                                       "colors": np.zeros((n_pts, 3), np.uint8),
                                       "provenance": np.zeros((n_pts, 4), np.int32),
                                       "poses": {pair: np.tile(np.eye(4), (F.N_POSITIONS, 1, 1))

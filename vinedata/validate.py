@@ -241,7 +241,9 @@ def _check_root(f: h5py.File, kind: str, problems: list[str]) -> None:
         got = f.attrs.get(a)
         if got != want:
             got = got.item() if isinstance(got, np.generic) else got
-            problems.append(f"/: attribute {a}={got!r}, expected {want!r}")
+            why = F.VERSION_CHANGES.get(got) if a == F.A_VERSION else None
+            problems.append(f"/: attribute {a}={got!r}, expected {want!r}"
+                            + (f" ({why})" if why else ""))
     if kind == F.KIND_DATASET or F.A_CLASSES in f.attrs:
         try:
             classes = json.loads(f.attrs.get(F.A_CLASSES, "null"))

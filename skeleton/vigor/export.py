@@ -9,6 +9,7 @@ serves the file. Names of the layout are in `vinedata.format` (pruning-weight ex
                                     dataset, dataset_sha256, clouds, skeletons, params (JSON),
                                     feature_names (JSON list, = FEATURES), n_points
     /scans/<scan_id>         attrs: pruning_weight_kg (NaN if unknown), pole_distance_m
+                             (measured from the cloud, or with --pole truth the dataset's)
         cane_points          float32 (Nc, 3) world metres: the vine's full cane cloud
         cordon_points        float32 (Nk, 3): the full cordon (older wood) cloud
         points               float32 (P, 3): cane + cordon resampled to exactly P points
@@ -34,7 +35,8 @@ from vinedata.errors import VineError
 from vinedata.geometry import polyline_length
 from vinedata.store import VineFile, atomic_h5, ensure_room
 
-from skeleton.vigor.features import FEATURES, VOXEL_M, scan_masks, vine_features
+from skeleton.vigor.features import (FEATURES, POLE_SOURCES, VOXEL_M, pole_distance_of,
+                                     scan_masks, vine_features)
 
 
 def resample_points(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -53,17 +55,20 @@ def export_pruning_weight(dataset_path: str | os.PathLike, clouds_path: str | os
                           masks: str | os.PathLike | None = None, overwrite: bool = False,
                           progress: Callable | None = None,
                           scans: str | Sequence[str] | None = None,
-                          workers: int = 1) -> dict[str, Any]:
+                          workers: int = 1, pole: str = "measured") -> dict[str, Any]:
     """Write the export file; returns a summary (scans written, how many with a weight).
 
     `scans` selects among the clouds file's scans (`vinedata.scans.select_scans`); vines are
     measured in `workers` processes (`vinedata.parallel.map_jobs`), written by this one.
+    `pole`: the pole-distance source (`skeleton.vigor.features.pole_distance_of`).
     """
     from vinedata.parallel import check_workers
 
     check_workers(workers)
     if n_points < 1:
         raise VineError(f"--points must be at least 1 (got {n_points})")
+    if pole not in POLE_SOURCES:
+        raise VineError(f"unknown pole source {pole!r}; choose from {', '.join(POLE_SOURCES)}")
     from vinedata.atomic import check_writable
     from vinedata.clouds.file import cloud_scan_ids
     from vinedata.parallel import map_jobs
@@ -100,11 +105,11 @@ def export_pruning_weight(dataset_path: str | os.PathLike, clouds_path: str | os
     if not ids:
         raise VineError(f"{clouds_path}: holds no cloud of any scan of {dataset_path}")
     params = {"n_points": n_points, "seed": seed, "method": method,
-              "voxel_m": VOXEL_M, "masks": str(masks) if masks else None,
+              "voxel_m": VOXEL_M, "masks": str(masks) if masks else None, "pole": pole,
               "scans": scans if scans is None or isinstance(scans, str) else list(scans)}
     jobs = [(str(dataset_path), str(clouds_path), sid, i, seed, n_points,
              None if skeletons is None else str(skeletons), method,
-             None if masks is None else str(masks)) for i, sid in enumerate(ids)]
+             None if masks is None else str(masks), pole) for i, sid in enumerate(ids)]
     n_weight = 0
     with atomic_h5(out_path, overwrite) as out:
         out.attrs[F.A_FORMAT] = F.FORMAT
@@ -148,7 +153,7 @@ def export_vine(job) -> tuple[str, dict[str, Any], dict[str, float]]:
 
     from skeleton.io import open_skeletons, read_skeleton_arrays
 
-    dataset, clouds, sid, i, seed, n_points, skeletons, method, masks = job
+    dataset, clouds, sid, i, seed, n_points, skeletons, method, masks, pole_source = job
     with VineFile(dataset, kind=F.KIND_DATASET) as ds:
         scan = ds.scan(sid)
         cloud = load_scan_cloud(clouds, sid)
@@ -166,10 +171,9 @@ def export_vine(job) -> tuple[str, dict[str, Any], dict[str, float]]:
             with open_skeletons(skeletons) as sf:
                 skel = read_skeleton_arrays(sf, sid, method, skeletons)
         length = polyline_length(skel["nodes"], skel["edges"]) if skel else math.nan
-        feats = vine_features(cane, cordon, scan.pole_distance_m, length,
-                              scan_masks(scan, masks))
-        attrs = {F.A_PRUNING_WEIGHT: scan.pruning_weight_kg,
-                 F.A_POLE_DISTANCE: scan.pole_distance_m}
+        pole = pole_distance_of(scan, cloud, pole_source, clouds)
+        feats = vine_features(cane, cordon, pole, length, scan_masks(scan, masks))
+        attrs = {F.A_PRUNING_WEIGHT: scan.pruning_weight_kg, F.A_POLE_DISTANCE: pole}
     arrays: dict[str, Any] = {F.E_CANE_POINTS: cane, F.E_CORDON_POINTS: cordon,
                               F.E_POINTS: vine[idx], F.E_POINT_CLASSES: vine_cls[idx],
                               F.E_FEATURES: feats}

@@ -112,6 +112,33 @@ def scan_disparity(scan, pair: str) -> np.ndarray:
                                     cam.fx, cam.baseline_m) for i in range(F.N_POSITIONS)])
 
 
+POLE_SOURCES = ("measured", "truth")
+
+
+def pole_distance_of(scan, cloud, source: str = "measured", clouds_path=None) -> float:
+    """A vine's pole distance: measured from the post points of its cloud (the clouds file's
+    `pole` record, `vinedata.clouds.pole`), or the dataset's `pole_distance_m` attribute
+    (`truth`: the generator's true value, an oracle ablation on synthetic data)."""
+    where = f"scan {scan.scan_id}"
+    if source == "truth":
+        pole = scan.pole_distance_m
+        if not np.isfinite(pole):
+            raise VineError(f"{scan.vf.path}: {where}: no {F.A_POLE_DISTANCE} attribute (a "
+                            "converted release has none); use --pole measured")
+        return float(pole)
+    if source != "measured":
+        raise VineError(f"unknown pole source {source!r}; choose from {', '.join(POLE_SOURCES)}")
+    rec = cloud.pole
+    if not rec:
+        raise VineError(f"{clouds_path or 'clouds file'}: {where}: no measured pole distance "
+                        "(built before vine data clouds measured it); rebuild the clouds")
+    pole = rec.get(F.A_POLE_DISTANCE)
+    if pole is None or not np.isfinite(pole):
+        raise VineError(f"{clouds_path or 'clouds file'}: {where}: pole distance not measured: "
+                        f"{rec.get('reason', 'no post points')}; check the post's masks")
+    return float(pole)
+
+
 def skeleton_length_of(points: np.ndarray, scan_id: str, skeletons: str | os.PathLike | None,
                        method: str = "graph", params: dict | None = None) -> float:
     """Sum of segment lengths of the vine's skeleton: from a skeletons file, or computed."""
@@ -158,13 +185,14 @@ def feature_table(dataset: str | os.PathLike, clouds: str | os.PathLike,
                   masks: str | os.PathLike | None = None, method: str = "graph",
                   skeleton_params: dict | None = None,
                   progress: Callable | None = None, scans: str | Sequence[str] | None = None,
-                  workers: int = 1) -> FeatureTable:
+                  workers: int = 1, pole: str = "measured") -> FeatureTable:
     """Features of every vine with a known pruning weight and a cloud.
 
     `masks` None: cane pixels (and Kicherer's area) from the true masks; else from that
     predicted masks file. Cane and cordon voxels come from `clouds` as given. `scans`
     selects among the clouds file's scans (`vinedata.scans.select_scans`); vines are
-    measured in `workers` processes (`vinedata.parallel.map_jobs`).
+    measured in `workers` processes (`vinedata.parallel.map_jobs`). `pole`: "measured"
+    (from the clouds file) or "truth" (the dataset attribute; `pole_distance_of`).
     """
     from vinedata.clouds.file import cloud_scan_ids
     from vinedata.parallel import map_jobs
@@ -172,6 +200,8 @@ def feature_table(dataset: str | os.PathLike, clouds: str | os.PathLike,
     from vinedata.store import VineFile
 
     clouds = Path(clouds)
+    if pole not in POLE_SOURCES:
+        raise VineError(f"unknown pole source {pole!r}; choose from {', '.join(POLE_SOURCES)}")
     if masks is not None:
         from vinedata.masks import masks_scan_ids
 
@@ -190,7 +220,8 @@ def feature_table(dataset: str | os.PathLike, clouds: str | os.PathLike,
         if lacking:
             raise VineError(f"{masks}: no masks for scan {lacking[0]!r}")
     jobs = [(dataset_path, str(clouds), sid, None if skeletons is None else str(skeletons),
-             None if masks is None else str(masks), method, skeleton_params) for sid in ids]
+             None if masks is None else str(masks), method, skeleton_params, pole)
+            for sid in ids]
     results = map_jobs(vine_row, jobs, workers)
     it = progress(results, total=len(jobs), desc="vigor features", unit="vine") if progress \
         else results
@@ -201,7 +232,7 @@ def feature_table(dataset: str | os.PathLike, clouds: str | os.PathLike,
         ys.append(y)
     inputs = {"dataset": dataset_path, "clouds": str(clouds),
               "skeletons": str(skeletons) if skeletons else f"computed ({method})",
-              "masks": str(masks) if masks else "true"}
+              "masks": str(masks) if masks else "true", "pole": pole}
     return FeatureTable(ids, np.array(rows), np.array(ys), np.array(areas), inputs)
 
 
@@ -210,7 +241,7 @@ def vine_row(job) -> tuple[np.ndarray, float, float]:
     from vinedata.clouds.file import load_scan_cloud
     from vinedata.store import VineFile
 
-    dataset, clouds, sid, skeletons, masks, method, skeleton_params = job
+    dataset, clouds, sid, skeletons, masks, method, skeleton_params, pole_source = job
     with VineFile(dataset) as ds:
         scan = ds.scan(sid)
         cloud = load_scan_cloud(clouds, sid)
@@ -219,9 +250,7 @@ def vine_row(job) -> tuple[np.ndarray, float, float]:
         if not m:
             raise VineError(f"{dataset}: scan {sid}: no true masks (truth or labels); "
                             "give --masks")
-        pole = scan.pole_distance_m
-        if not np.isfinite(pole):
-            raise VineError(f"{dataset}: scan {sid}: no {F.A_POLE_DISTANCE} attribute")
+        pole = pole_distance_of(scan, cloud, pole_source, clouds)
         length = skeleton_length_of(np.concatenate([cane, cordon]), sid, skeletons,
                                     method, skeleton_params)
         disp, cams = {}, {}
@@ -264,5 +293,5 @@ def true_feature_table(dataset: str | os.PathLike, scan_ids: Sequence[str]) -> n
 
 __all__ = ["FEATURES", "FEATURE_LABELS", "KICHERER", "MILLAN", "OURS", "TRUE_FEATURES",
            "VOXEL_M", "FeatureTable", "cane_pixel_count", "cane_surface_area_m2",
-           "feature_table", "scan_disparity", "scan_masks", "skeleton_length_of",
+           "POLE_SOURCES", "feature_table", "pole_distance_of", "scan_disparity", "scan_masks", "skeleton_length_of",
            "true_feature_table", "true_features", "vine_features", "vine_row"]

@@ -93,7 +93,8 @@ def vigor_report(dataset: str | os.PathLike, clouds: str | os.PathLike,
                  folds: int = 100, test_size: float = 0.3, seed: int = 0, method: str = "graph",
                  out_dir: str | os.PathLike | None = None,
                  progress: Callable | None = None, scans: str | Sequence[str] | None = None,
-                 workers: int = 1, overwrite: bool = False) -> dict[str, Any]:
+                 workers: int = 1, overwrite: bool = False, pole: str = "measured"
+                 ) -> dict[str, Any]:
     """Table I (ours vs both baselines), Fig. 8 (drop-one) and the true-feature ceiling.
 
     `source` "truth": cane pixels and area from the true masks, 3D features from `clouds`;
@@ -129,11 +130,12 @@ def vigor_report(dataset: str | os.PathLike, clouds: str | os.PathLike,
     tables: dict[str, FeatureTable] = {}
     if "truth" in names:
         tables["truth"] = feature_table(dataset, clouds, skeletons, None, method,
-                                        progress=progress, scans=scans, workers=workers)
+                                        progress=progress, scans=scans, workers=workers,
+                                        pole=pole)
     if "predicted" in names:
         tables["predicted"] = feature_table(dataset, predicted_clouds or clouds, predicted_skel,
                                             masks, method, progress=progress, scans=scans,
-                                            workers=workers)
+                                            workers=workers, pole=pole)
     # the same vines in every table, so every row of the report sees the same splits
     common = [s for s in next(iter(tables.values())).scan_ids
               if all(s in t.scan_ids for t in tables.values())]

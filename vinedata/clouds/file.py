@@ -46,6 +46,12 @@ class ScanCloud:
     def __len__(self) -> int:
         return len(self.points)
 
+    @property
+    def pole(self) -> dict:
+        """The measured pole record (`vinedata.clouds.pole.pole_distance`); {} in clouds files
+        built before it was measured."""
+        return dict(self.info.get("pole") or {})
+
 
 # --- writing ------------------------------------------------------------------------------
 

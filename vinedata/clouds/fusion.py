@@ -8,9 +8,12 @@ The steps, in the paper's order, each one function:
                        cane class, when asked, in `vinedata.clouds.dilation`)
     register_scan      initial poses refined by ICP, horizontally then vertically
                        (`vinedata.clouds.registration`)
+    silhouette_filter  drop plant points that the other images see on background: block
+                       matching's smeared cane pixels (`vinedata.clouds.consistency`)
     overlap_filter     where several cameras see a region, drop the points of cameras
                        significantly farther away than the nearest one
     voxel_downsample   one point per voxel and class
+    pole_distance      the robot-to-post distance from the post points (`vinedata.clouds.pole`)
     scan_cloud         the above for one scan; `build_clouds` for a dataset, in parallel,
                        into a clouds file (`vinedata.clouds.file`)
 """
@@ -25,9 +28,11 @@ from typing import Sequence
 import numpy as np
 
 from vinedata import format as F
+from vinedata.clouds.consistency import silhouette_filter
 from vinedata.clouds.dilation import apply_dilation
 from vinedata.clouds.file import KIND, write_scan_cloud
 from vinedata.clouds.params import CloudParams
+from vinedata.clouds.pole import pole_distance
 from vinedata.clouds.points import ClassSource, ImagePoints, camera_points, image_disparity, read_camera
 from vinedata.clouds.registration import register_scan
 from vinedata.clouds.stereo import transform
@@ -118,12 +123,14 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
             raise VineError(f"{dataset_path}: scan {scan_id} has no images")
         cams = {pair: read_camera(scan, pair) for pair in pairs}
         per_image: dict[str, list[ImagePoints]] = {}
+        class_maps: dict[str, list[np.ndarray]] = {}
         for pair in pairs:
             cam = cams[pair]
-            per_image[pair] = []
+            per_image[pair], class_maps[pair] = [], []
             for pos in range(F.N_POSITIONS):
                 d = image_disparity(scan, pair, pos, cam, p)
                 cls = source.image(scan, pair, pos)
+                class_maps[pair].append(cls)
                 if p.dilate_px is not None:
                     cls = apply_dilation(cls, p.dilate_px)
                 ip = camera_points(d, scan.image(pair, "left", pos), cls, cam,
@@ -144,15 +151,19 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
         source.close()
         vf.close()
     t2 = time.perf_counter()
-    out = fuse(per_image, poses, p, report)
+    out = fuse(per_image, poses, p, report, cameras=cams, class_maps=class_maps)
+    out["info"]["pole"] = pole_distance(out["points"], out["classes"], out["poses"],
+                                        {k: c.baseline_m for k, c in cams.items()})
     out["info"]["seconds"] = {"points": round(t1 - t0, 3), "registration": round(t2 - t1, 3),
                               "fusion": round(time.perf_counter() - t2, 3)}
     return out
 
 
 def fuse(per_image: dict[str, list[ImagePoints]], poses: dict[str, np.ndarray], p: CloudParams,
-         report: dict | None = None) -> dict:
-    """Image clouds into one world cloud: placement, overlap filter, voxel downsampling."""
+         report: dict | None = None, cameras: dict[str, F.Camera] | None = None,
+         class_maps: dict[str, list[np.ndarray]] | None = None) -> dict:
+    """Image clouds into one world cloud: placement, silhouette filter (with `cameras` and
+    `class_maps`), overlap filter, voxel downsampling."""
     pts, cols, cls, prov, dist = [], [], [], [], []
     for pair, images in per_image.items():
         for pos, ip in enumerate(images):
@@ -169,6 +180,13 @@ def fuse(per_image: dict[str, list[ImagePoints]], poses: dict[str, np.ndarray], 
     provenance = np.concatenate(prov) if prov else np.zeros((0, 4), np.int32)
     dist = np.concatenate(dist) if dist else np.zeros(0)
     n_raw = len(points)
+    n_silhouette = n_raw
+    if p.silhouette_share is not None and class_maps is not None and n_raw:
+        keep = silhouette_filter(points, classes, provenance, poses, cameras, class_maps,
+                                 p.silhouette_share, p.silhouette_dilate_px)
+        points, colors, classes, provenance, dist = (points[keep], colors[keep], classes[keep],
+                                                     provenance[keep], dist[keep])
+        n_silhouette = len(points)
     if p.overlap_ratio is not None and n_raw:
         keep = overlap_filter(points, dist, p.overlap_ratio, p.overlap_voxel_m)
         points, colors, classes, provenance = points[keep], colors[keep], classes[keep], provenance[keep]
@@ -177,7 +195,8 @@ def fuse(per_image: dict[str, list[ImagePoints]], poses: dict[str, np.ndarray], 
         keep, _ = voxel_downsample(points, classes, p.voxel_m)
         keep.sort()
         points, colors, classes, provenance = points[keep], colors[keep], classes[keep], provenance[keep]
-    info = {"n_image_points": int(n_raw), "n_after_overlap": int(n_filtered),
+    info = {"n_image_points": int(n_raw), "n_after_silhouette": int(n_silhouette),
+            "n_after_overlap": int(n_filtered),
             "n_points": int(len(points)),
             "class_counts": {F.CLASSES[c] if c < len(F.CLASSES) else "unknown": int(n)
                              for c, n in zip(*np.unique(classes, return_counts=True))},

@@ -9,7 +9,7 @@ from vinedata.clouds.stereo import SGBMParams
 from vinedata.errors import VineError
 
 LABEL_SOURCES = ("labels", "truth")
-DISPARITY_SOURCES = ("auto", "stored", "sgbm")
+DISPARITY_SOURCES = ("auto", "stored", "sgbm", "truth")
 
 
 @dataclass(frozen=True)
@@ -17,7 +17,8 @@ class CloudParams:
     """Parameters of `vine data clouds`; lengths in metres."""
 
     labels: str = "labels"  # class source without a masks file: dataset labels or truth/classes
-    disparity: str = "auto"  # stored disparity, SGBM, or stored where present else SGBM
+    disparity: str = "auto"  # stored disparity, SGBM, stored where present else SGBM, or the
+    # synthetic true disparity (fx * baseline / truth/depth: an oracle ablation only)
     dilate_px: float | None = None  # §IV-B2 dilation for precision of the cane class, pixels
     voxel_m: float = 0.002  # output voxel size (one point per voxel and class); 0 = keep all
     pixel_step: int = 1  # use every step-th pixel row and column
@@ -25,6 +26,9 @@ class CloudParams:
     max_depth_m: float = 2.5  # ... and farther (stereo depth error grows as z^2)
     overlap_ratio: float | None = 1.1  # drop points this much farther than the nearest camera
     overlap_voxel_m: float = 0.02  # the cell size in which cameras' distances are compared
+    silhouette_share: float | None = 0.75  # keep plant points that this share of the other
+    # images see on a plant pixel (vinedata.clouds.consistency); None disables
+    silhouette_dilate_px: int = 1  # the other images' plant pixels dilated by this much
     register: bool = True  # ICP refinement of the initial poses
     icp: ICPParams = field(default_factory=ICPParams)
     sgbm: SGBMParams = field(default_factory=SGBMParams)
@@ -39,6 +43,12 @@ class CloudParams:
         if self.overlap_ratio is not None and self.overlap_ratio < 1.0:
             raise VineError(f"overlap ratio must be >= 1 (or None to disable), got "
                             f"{self.overlap_ratio}")
+        if self.silhouette_share is not None and not 0.0 <= self.silhouette_share <= 1.0:
+            raise VineError(f"silhouette share must be in [0, 1] (or None to disable), got "
+                            f"{self.silhouette_share}")
+        if self.silhouette_dilate_px < 0:
+            raise VineError(f"silhouette dilation must be >= 0 pixels, got "
+                            f"{self.silhouette_dilate_px}")
         if self.dilate_px is not None and self.dilate_px < 0:
             raise VineError(f"dilation cutoff must be >= 0 pixels, got {self.dilate_px}")
 

@@ -1,7 +1,7 @@
 """Points of one image (paper §IV-A): calibration, disparity and classes in, camera-frame points out.
 
     read_camera       a pair's checked calibration
-    image_disparity   the stored disparity, or SGBM on the rectified pair
+    image_disparity   the stored disparity, SGBM on the rectified pair, or (oracle) the truth
     ClassSource       per-pixel classes: a masks file, the dataset's labels or synthetic truth
     camera_points     disparity -> camera-frame points with colour, class and provenance
 """
@@ -16,7 +16,7 @@ import numpy as np
 
 from vinedata import format as F
 from vinedata.clouds.params import CloudParams
-from vinedata.clouds.stereo import disparity_to_points, sgbm_disparity
+from vinedata.clouds.stereo import depth_to_disparity, disparity_to_points, sgbm_disparity
 from vinedata.errors import VineError
 
 
@@ -65,7 +65,14 @@ def image_disparity(scan, pair: str, pos: int, cam: F.Camera, p: CloudParams) ->
         raise VineError(f"{_where(scan.vf.path, scan.scan_id, pair, pos)}: no stored disparity "
                         f"(use --disparity sgbm or auto)")
     use_stored = stored and p.disparity in ("stored", "auto")
-    if use_stored:
+    if p.disparity == "truth":
+        if not scan.has_truth:
+            raise VineError(f"{_where(scan.vf.path, scan.scan_id, pair, pos)}: no truth/depth "
+                            f"(not a synthetic scan); --disparity truth is an oracle ablation "
+                            f"of synthetic data")
+        d = depth_to_disparity(scan.truth_depth(pair, pos), cam.fx, cam.baseline_m)
+        how = "true disparity"
+    elif use_stored:
         d = scan.disparity(pair, pos)
         how = "stored disparity"
     else:

@@ -82,6 +82,16 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: f
     return _sgbm(left, right, fx, baseline_m, p)
 
 
+def match_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: float,
+                    params: SGBMParams | None = None) -> np.ndarray:
+    """The project's stereo matcher: what `vine data synth` stores and `--disparity sgbm` runs.
+
+    Semi-global matching with its left-right consistency check, uniqueness margin and
+    speckle filter (`sgbm_disparity`), at full resolution where the search range allows.
+    """
+    return sgbm_disparity(left, right, fx, baseline_m, params)
+
+
 def _sgbm(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: float,
           p: SGBMParams) -> np.ndarray:
     import cv2
@@ -153,5 +163,5 @@ def transform(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
             + pose[:3, 3].astype(points.dtype))
 
 
-__all__ = ["SGBMParams", "disparity_range", "sgbm_disparity", "disparity_to_points",
+__all__ = ["SGBMParams", "disparity_range", "match_disparity", "sgbm_disparity", "disparity_to_points",
            "depth_to_disparity", "transform"]

@@ -24,9 +24,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--labels", choices=("labels", "truth"), default="labels",
                    help="class source without --masks: the dataset's labels (255 where "
                         "unlabelled) or synthetic truth/classes (default: labels)")
-    p.add_argument("--disparity", choices=("auto", "stored", "sgbm"), default="auto",
-                   help="stored disparity, OpenCV SGBM on the images, or stored where present "
-                        "else SGBM (default: auto)")
+    p.add_argument("--disparity", choices=("auto", "stored", "sgbm", "truth"), default="auto",
+                   help="stored disparity (a release's, or the matcher's that vine data synth "
+                        "stores), the project's matcher run on the images now (sgbm), stored "
+                        "where present else sgbm (auto), or the synthetic TRUE disparity from "
+                        "truth/depth (truth: an oracle ablation, never a result) (default: auto)")
     p.add_argument("--dilate", type=_nonneg_float, metavar="PX", default=None,
                    help="§IV-B2 dilation for precision: keep only cane pixels within PX of "
                         "the cane mask's 2-D skeleton")
@@ -36,6 +38,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overlap-ratio", type=float, default=1.1, metavar="R",
                    help="drop points from cameras R times farther than the nearest camera "
                         "seeing the region; 0 disables (default: 1.1)")
+    p.add_argument("--silhouette", type=_nonneg_float, default=0.75, metavar="SHARE",
+                   help="keep cane/cordon/post points that at least SHARE of the scan's other "
+                        "images see on a plant pixel of their class map (drops block matching's "
+                        "smeared cane pixels); 0 disables (default: 0.75)")
     p.add_argument("--no-icp", action="store_true",
                    help="keep the stored initial poses (no ICP refinement)")
     p.add_argument("--pixel-step", type=int, default=1, metavar="N",
@@ -56,6 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from vinedata import format as F
     from vinedata.atomic import check_outputs
     from vinedata.clouds.export import export_ply, preview_png
     from vinedata.clouds.file import cloud_scan_ids, load_scan_cloud
@@ -89,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
                        labels=args.labels, disparity=args.disparity, dilate_px=args.dilate,
                        voxel_m=args.voxel, pixel_step=args.pixel_step,
                        overlap_ratio=args.overlap_ratio if args.overlap_ratio > 0 else None,
+                       silhouette_share=args.silhouette if args.silhouette > 0 else None,
                        register=not args.no_icp)
     for d in folders:
         d.mkdir(exist_ok=True)
@@ -110,7 +118,10 @@ def run(args: argparse.Namespace) -> int:
         summary["scans"].append({"scan_id": sid, "n_points": len(c),
                                  "classes": c.info.get("class_counts", {}),
                                  "n_image_points": c.info.get("n_image_points"),
+                                 "n_after_silhouette": c.info.get("n_after_silhouette"),
                                  "n_after_overlap": c.info.get("n_after_overlap"),
+                                 "pole_distance_m": c.pole.get(F.A_POLE_DISTANCE),
+                                 "n_post_points": c.pole.get("n_post_points"),
                                  "icp_accepted": accepted,
                                  "vertical_accepted": bool((reg.get("vertical") or {}).get("accepted")),
                                  "files": files})
@@ -120,9 +131,14 @@ def run(args: argparse.Namespace) -> int:
     print(f"{out}: {len(summary['scans'])} scans")
     for s in summary["scans"]:
         cls = ", ".join(f"{k} {v}" for k, v in s["classes"].items())
-        print(f"  {s['scan_id']}: {s['n_points']} points ({cls}); overlap filter kept "
-              f"{s['n_after_overlap']}/{s['n_image_points']}; ICP accepted "
-              f"{s['icp_accepted']} horizontal, vertical {'yes' if s['vertical_accepted'] else 'no'}")
+        pole = s["pole_distance_m"]
+        pole = (f"pole distance {pole:.3f} m from {s['n_post_points']} post points"
+                if pole is not None and pole == pole else
+                f"pole distance not measured ({s['n_post_points']} post points)")
+        print(f"  {s['scan_id']}: {s['n_points']} points ({cls}); silhouette filter kept "
+              f"{s['n_after_silhouette']}/{s['n_image_points']}, overlap filter "
+              f"{s['n_after_overlap']}; ICP accepted {s['icp_accepted']} horizontal, vertical "
+              f"{'yes' if s['vertical_accepted'] else 'no'}; {pole}")
         for fpath in s["files"]:
             print(f"    wrote {fpath}")
     return 0

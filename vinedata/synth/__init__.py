@@ -23,7 +23,7 @@ import numpy as np
 from vinedata import format as F
 from vinedata.parallel import check_stop, check_workers, map_jobs
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2  # 2: disparity/ holds the matcher's estimate (1: the true disparity)
 
 PRESETS: dict[str, dict[str, Any]] = {
     # the real cameras' resolution
@@ -92,12 +92,16 @@ def instance_polygons(classes: np.ndarray, instances: np.ndarray, epsilon_px: fl
 
 
 def generate_scan(index: int, seed: int, preset: str = "small",
-                  labelled: Sequence[bool] | None = None, **overrides) -> F.Scan:
-    """Grow, mesh, place cameras, render and label one synthetic scan.
+                  labelled: Sequence[bool] | None = None, matcher=None, **overrides) -> F.Scan:
+    """Grow, mesh, place cameras, render, match and label one synthetic scan.
 
     `labelled`: 14 flags (side positions 0-6, then down) choosing which images carry
-    labels; default all. The returned scan's `extra` holds the scene (for tests).
+    labels; default all. `matcher`: the `vinedata.clouds.stereo.SGBMParams` whose
+    disparity is stored (default: the defaults). The returned scan's `extra` holds the
+    scene (for tests).
     """
+    from vinedata.clouds.stereo import match_disparity
+
     from vinedata.synth.cameras import rig
     from vinedata.synth.growth import build_scene, skeleton_arrays
     from vinedata.synth.render import build_raycaster, render_pair
@@ -116,10 +120,11 @@ def generate_scan(index: int, seed: int, preset: str = "small",
         cameras[pair] = F.Camera(K=c["K"], baseline_m=c["baseline"], width=p["width"],
                                  height=p["height"], poses=c["init"])
         images[pair] = {"left": r["left"], "right": r["right"]}
-        with np.errstate(divide="ignore"):
-            disp = (c["K"][0, 0] * c["baseline"] / r["depth"]).astype(np.float32)
-        disp[~np.isfinite(r["depth"])] = np.nan
-        disparity[pair] = disp
+        # as a release stores the lab's: the matcher's estimate, never the truth (which is
+        # truth/depth: fx * baseline / depth)
+        disparity[pair] = np.stack([match_disparity(r["left"][k], r["right"][k], c["K"][0, 0],
+                                                    c["baseline"], matcher)
+                                    for k in range(F.N_POSITIONS)])
         lab = r["classes"].copy()
         polys = []
         for k in range(F.N_POSITIONS):
@@ -201,9 +206,11 @@ def synthesize(out: str | os.PathLike, n_scans: int, seed: int, preset: str = "s
     out = check_writable(out, overwrite)
     params = preset_params(preset, **overrides)
     plan = labelled_plan(n_scans, seed, labelled_fraction)
+    from vinedata.clouds.stereo import SGBMParams
+
     record = {"generator": "vinedata.synth", "generator_version": GENERATOR_VERSION,
               "n_scans": n_scans, "seed": seed, "labelled_fraction": labelled_fraction,
-              **params}
+              **params, "matcher": SGBMParams().to_dict()}
     jobs = [(i, seed, preset, plan[i], overrides) for i in range(n_scans)]
     with DatasetWriter(out, source="synthetic", params=record, overwrite=overwrite,
                        created_by="vine data synth") as w:

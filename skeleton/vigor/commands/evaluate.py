@@ -21,6 +21,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--predicted-clouds", help="clouds built from the predicted masks, for the "
                    "3D features of the 'predicted' source (default: --clouds)")
     p.add_argument("--predicted-skeletons", help="skeletons of --predicted-clouds")
+    p.add_argument("--pole", choices=("measured", "truth"), default="measured",
+                   help="pole distance: measured from the post points of the clouds (vine data "
+                        "clouds records it), or the dataset's pole_distance_m attribute (the "
+                        "synthetic generator's true value: an oracle ablation) (default: measured)")
     p.add_argument("--folds", type=int, default=100, help="random 70/30 splits (default 100)")
     p.add_argument("--test-size", type=float, default=0.3, help="test fraction (default 0.3)")
     p.add_argument("--seed", type=int, default=0, help="seed of the splits")
@@ -50,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
         r = vigor_report(args.dataset, args.clouds, args.skeletons, args.masks, args.source,
                          args.predicted_clouds, args.predicted_skeletons, args.folds,
                          args.test_size, args.seed, args.method, args.out, progress,
-                         scans=args.scans, workers=args.workers, overwrite=args.overwrite)
+                         scans=args.scans, workers=args.workers, overwrite=args.overwrite,
+                         pole=args.pole)
     # notes go to stderr (stdout holds the table, or the one JSON document)
     for w in dict.fromkeys([*r["warnings"], *warning_lines(caught)]):
         sys.stderr.write(f"vine vigor evaluate: WARNING: {w}\n")

@@ -1,0 +1,76 @@
+"""Pole distance from post points (`vinedata.clouds.pole`) on constructed posts and rails."""
+
+import numpy as np
+import pytest
+
+from vinedata import format as F
+from vinedata.clouds.pole import central_post, fit_circle, pole_distance
+
+
+def _rail(distance: float, yaw_deg: float = 0.0) -> np.ndarray:
+    """Side-pair left-camera poses along a rail `distance` in front of a post at the origin,
+    looking along +y (OpenCV axes: x along the rail, y down, z towards the vine)."""
+    a = np.deg2rad(yaw_deg)
+    along = np.array([np.cos(a), np.sin(a), 0.0])
+    toward = np.array([-np.sin(a), np.cos(a), 0.0])
+    down = np.array([0.0, 0.0, -1.0])
+    R = np.c_[along, down, toward]
+    poses = np.zeros((7, 4, 4))
+    for k, s in enumerate(np.linspace(-0.3, 0.3, 7)):
+        poses[k] = np.eye(4)
+        poses[k, :3, :3] = R
+        # the carriage (midway between the cameras) is at s along the rail
+        poses[k, :3, 3] = -distance * toward + s * along + 1.4 * np.array([0, 0, 1.0]) - 0.05 * along
+    return poses
+
+
+def _post(x: float, radius: float, n: int, rng, facing=(0.0, -1.0)) -> np.ndarray:
+    """Surface points of the robot-facing half of a vertical post at (x, 0)."""
+    phi0 = np.arctan2(facing[1], facing[0])
+    phi = phi0 + rng.uniform(-np.pi / 2, np.pi / 2, n)
+    z = rng.uniform(0.2, 1.8, n)
+    pts = np.c_[x + radius * np.cos(phi), radius * np.sin(phi), z]
+    return pts + rng.normal(0, 0.001, pts.shape)
+
+
+def test_circle_fit_recovers_centre_of_a_half_circle():
+    rng = np.random.default_rng(0)
+    phi = rng.uniform(np.pi, 2 * np.pi, 300)
+    xy = np.c_[0.3 + 0.05 * np.cos(phi), -0.2 + 0.05 * np.sin(phi)]
+    xy[:10] += 0.5  # outliers are trimmed
+    c, r = fit_circle(xy)
+    assert np.allclose(c, [0.3, -0.2], atol=1e-3) and r == pytest.approx(0.05, abs=1e-3)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 3.0])
+def test_pole_distance_is_to_the_axis_not_the_surface(yaw):
+    rng = np.random.default_rng(1)
+    post = _post(0.0, 0.055, 2000, rng)
+    neighbour = _post(2.4, 0.055, 2000, rng)  # the next vine's post, at the frame's edge
+    cane = rng.normal(0, 0.3, (500, 3))
+    pts = np.concatenate([post, neighbour, cane])
+    cls = np.r_[np.full(4000, F.POST), np.full(500, F.CANE)].astype(np.uint8)
+    rec = pole_distance(pts, cls, {"side": _rail(1.05, yaw)}, {"side": 0.1})
+    assert rec["n_post_points"] == 2000  # the central post only
+    assert rec["centre"] == "circle fit"
+    assert rec["post_radius_m"] == pytest.approx(0.055, abs=0.003)
+    assert rec[F.A_POLE_DISTANCE] == pytest.approx(1.05, abs=0.003)
+    # the surface's centroid would be ~3.5 cm nearer: the axis is what is measured
+    assert abs(rec[F.A_POLE_DISTANCE] - (1.05 - 0.035)) > 0.02
+
+
+def test_too_few_post_points_give_nan_and_a_reason():
+    rng = np.random.default_rng(2)
+    pts = _post(0.0, 0.05, 20, rng)
+    rec = pole_distance(pts, np.full(20, F.POST, np.uint8), {"side": _rail(1.0)}, {"side": 0.1})
+    assert np.isnan(rec[F.A_POLE_DISTANCE]) and rec["n_post_points"] == 20
+    assert "20 post points" in rec["reason"]
+    rec = pole_distance(pts, np.full(20, F.CANE, np.uint8), {"side": _rail(1.0)}, {"side": 0.1})
+    assert rec["n_post_points"] == 0 and "0 post points" in rec["reason"]
+
+
+def test_central_post_picks_the_run_nearest_the_slider_middle():
+    s = np.r_[np.full(100, -1.2), np.full(100, 0.05), np.full(100, 1.3)]
+    pts = np.c_[s, np.zeros(300), np.zeros(300)]
+    keep = central_post(pts, np.zeros(3), np.array([1.0, 0, 0]))
+    assert keep.sum() == 100 and np.all(pts[keep, 0] == 0.05)

@@ -1,0 +1,62 @@
+"""Multi-view silhouette filter (`vinedata.clouds.consistency`) on constructed cameras."""
+
+import numpy as np
+
+from vinedata import format as F
+from vinedata.clouds.consistency import silhouette_filter, silhouette_votes
+
+W, H, FX = 200, 100, 100.0
+K = np.array([[FX, 0, W / 2], [0, FX, H / 2], [0, 0, 1]], float)
+
+
+def _pose(x: float) -> np.ndarray:
+    T = np.eye(4)
+    T[0, 3] = x
+    return T
+
+
+def _setup(n_views: int = 3, spacing: float = 0.2):
+    """A vertical cane at world x=0, z=1 seen by `n_views` cameras along x, looking +z."""
+    poses = np.stack([_pose(k * spacing) for k in range(n_views)])
+    maps = []
+    for k in range(n_views):
+        m = np.zeros((H, W), np.uint8)
+        u = int(round(FX * (0.0 - k * spacing) / 1.0 + W / 2))
+        m[:, u] = F.CANE
+        maps.append(m)
+    cams = {"side": F.Camera(K=K, baseline_m=0.1, width=W, height=H, poses=poses)}
+    return {"side": poses}, cams, {"side": maps}
+
+
+def test_smeared_point_dropped_true_point_kept():
+    poses, cams, maps = _setup()
+    # both from view 0's pixel of the cane: at the cane's depth, and smeared to 2 m behind it
+    pts = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 2.0], [0.0, 0.1, 1.0]])
+    prov = np.zeros((3, 4), np.int32)
+    hits, seen = silhouette_votes(pts, prov, poses, cams, maps, dilate_px=1)
+    assert seen.tolist() == [2, 2, 2]  # the two other views; the own view abstains
+    assert hits.tolist() == [2, 0, 2]
+    classes = np.full(3, F.CANE, np.uint8)
+    keep = silhouette_filter(pts, classes, prov, poses, cams, maps, share=0.75)
+    assert keep.tolist() == [True, False, True]
+
+
+def test_background_unlabelled_and_unseen_points_kept():
+    poses, cams, maps = _setup()
+    maps["side"][2][:] = F.UNLABELLED  # an unlabelled image abstains
+    pts = np.array([[0.0, 0.0, 2.0], [0.0, 0.0, 2.0], [50.0, 0.0, 1.0]])
+    prov = np.zeros((3, 4), np.int32)
+    classes = np.array([F.BACKGROUND, F.CANE, F.CANE], np.uint8)
+    hits, seen = silhouette_votes(pts, prov, poses, cams, maps)
+    assert seen.tolist() == [1, 1, 0]  # point 2 is outside every other frame
+    keep = silhouette_filter(pts, classes, prov, poses, cams, maps)
+    # background is not judged; the smeared cane point fails its one vote; unseen is kept
+    assert keep.tolist() == [True, False, True]
+
+
+def test_dilation_tolerates_a_pixel_of_pose_error():
+    poses, cams, maps = _setup()
+    pts = np.array([[0.012, 0.0, 1.0]])  # 1.2 px off the cane in every view
+    prov = np.zeros((1, 4), np.int32)
+    assert silhouette_votes(pts, prov, poses, cams, maps, dilate_px=0)[0].tolist() == [0]
+    assert silhouette_votes(pts, prov, poses, cams, maps, dilate_px=2)[0].tolist() == [2]
