@@ -318,3 +318,36 @@ def test_synthetic_sgbm_and_overlap_filter(synth_h5):
         p95[ratio] = np.percentile(d, 95)
         assert np.median(d) < 0.015
     assert p95[1.1] <= p95[None]
+
+
+def test_bad_stereo_inputs_name_scan_pair_and_position(tiny_h5, tmp_path, capsys):
+    """A pair of different sizes, a version-1 file: one line each, nothing written."""
+    import shutil
+
+    import h5py
+
+    from vine.cli import main
+
+    bad = tmp_path / "bad.h5"
+    shutil.copy(tiny_h5, bad)
+    with h5py.File(bad, "a") as f:
+        path = F.image_path("scan000", "side", "right")
+        right = f[path][()]
+        del f[path]
+        f[path] = right[:, :, :-4]
+    out = tmp_path / "c.h5"
+    assert main(["data", "clouds", str(bad), str(out), "--disparity", "sgbm"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "scan scan000 image side/0: left image is 40x32, right 36x32" in err
+    assert not out.exists()
+    old = tmp_path / "old.h5"
+    shutil.copy(tiny_h5, old)
+    with h5py.File(old, "a") as f:
+        f.attrs[F.A_VERSION] = 1
+    assert main(["data", "check", str(old)]) != 0
+    err = capsys.readouterr()
+    assert "stored the TRUE disparity" in err.out + err.err
+    assert main(["data", "clouds", str(old), str(out)]) == 2
+    assert "format version 1, this code reads version 2" in capsys.readouterr().err
+    assert not out.exists()

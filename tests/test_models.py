@@ -70,3 +70,22 @@ def test_drives_loss_near_zero_on_two_images(name):
     acc = float((logits.argmax(1) == y).float().mean())
     assert float(loss) < 0.05, f"{name}: loss {float(loss.detach()):.3f} after {step + 1} steps (from {loss0:.2f})"
     assert acc > 0.97
+
+
+def test_init_weights_starts_from_a_checkpoints_network(tmp_path):
+    """Fine-tuning our own model: the network of a checkpoint (a path or a shipped name)."""
+    import pytest
+    import torch
+
+    src = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 4}, input_scale=1.0)
+    path = tmp_path / "a.ckpt"
+    torch.save({"state_dict": src.state_dict(), "hyper_parameters": dict(src.hparams)}, path)
+    m = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 4}, init_weights=str(path))
+    assert all(torch.equal(a, b) for a, b in zip(m.net.state_dict().values(),
+                                                 src.net.state_dict().values()))
+    shipped = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 4}, init_weights="unet-synth")
+    fresh = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 4})
+    assert not torch.equal(shipped.net.state_dict()[next(iter(fresh.net.state_dict()))],
+                           fresh.net.state_dict()[next(iter(fresh.net.state_dict()))])
+    with pytest.raises(ValueError, match="does not match"):
+        SegModule(arch="fcn", init_weights=str(path))

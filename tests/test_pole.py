@@ -52,7 +52,7 @@ def test_pole_distance_is_to_the_axis_not_the_surface(yaw):
     cls = np.r_[np.full(4000, F.POST), np.full(500, F.CANE)].astype(np.uint8)
     rec = pole_distance(pts, cls, {"side": _rail(1.05, yaw)}, {"side": 0.1})
     assert rec["n_post_points"] == 2000  # the central post only
-    assert rec["centre"] == "circle fit"
+    assert rec["centre"] == "silhouette width and front depth"
     assert rec["post_radius_m"] == pytest.approx(0.055, abs=0.003)
     assert rec[F.A_POLE_DISTANCE] == pytest.approx(1.05, abs=0.003)
     # the surface's centroid would be ~3.5 cm nearer: the axis is what is measured
@@ -74,3 +74,32 @@ def test_central_post_picks_the_run_nearest_the_slider_middle():
     pts = np.c_[s, np.zeros(300), np.zeros(300)]
     keep = central_post(pts, np.zeros(3), np.array([1.0, 0, 0]))
     assert keep.sum() == 100 and np.all(pts[keep, 0] == 0.05)
+
+
+def test_post_labelled_cordon_is_found_as_the_tallest_column():
+    """Masks that call the post cordon: the top of the tallest old-wood column is the post."""
+    rng = np.random.default_rng(3)
+    post = _post(0.0, 0.055, 3000, rng)  # z 0.2 .. 1.8
+    trunk = _post(0.09, 0.03, 1500, rng)
+    trunk = trunk[trunk[:, 2] < 1.55]  # the trunk ends at the cordon wire
+    arms = np.c_[rng.uniform(-1, 1, 2000), rng.normal(-0.03, 0.01, 2000), rng.normal(1.55, 0.01, 2000)]
+    pts = np.concatenate([post, trunk, arms])
+    cls = np.full(len(pts), F.CORDON, np.uint8)
+    rec = pole_distance(pts, cls, {"side": _rail(0.95)}, {"side": 0.1})
+    assert rec["source"].startswith("0.02-0.14 m below the top of the tallest post/cordon column")
+    assert rec[F.A_POLE_DISTANCE] == pytest.approx(0.95, abs=0.005)
+    # nothing tall: no guess
+    flat = pole_distance(arms, np.full(len(arms), F.CORDON, np.uint8), {"side": _rail(0.95)},
+                         {"side": 0.1})
+    assert np.isnan(flat[F.A_POLE_DISTANCE]) and "no vertical column" in flat["reason"]
+
+
+def test_silhouette_centre_is_unbiased_by_depth_noise_where_a_circle_fit_is_not():
+    rng = np.random.default_rng(4)
+    post = _post(0.0, 0.05, 4000, rng)
+    post[:, 1] += rng.normal(0, 0.006, len(post))  # stereo noise along the viewing rays
+    cls = np.full(len(post), F.POST, np.uint8)
+    sil = pole_distance(post, cls, {"side": _rail(1.0)}, {"side": 0.1})
+    circ = pole_distance(post, cls, {"side": _rail(1.0)}, {"side": 0.1}, centre="circle")
+    assert abs(sil[F.A_POLE_DISTANCE] - 1.0) < 0.004
+    assert abs(circ[F.A_POLE_DISTANCE] - 1.0) > abs(sil[F.A_POLE_DISTANCE] - 1.0)

@@ -60,3 +60,36 @@ def test_dilation_tolerates_a_pixel_of_pose_error():
     prov = np.zeros((1, 4), np.int32)
     assert silhouette_votes(pts, prov, poses, cams, maps, dilate_px=0)[0].tolist() == [0]
     assert silhouette_votes(pts, prov, poses, cams, maps, dilate_px=2)[0].tolist() == [2]
+
+
+def test_free_space_violation_counts_images_that_saw_through_the_point():
+    from vinedata.clouds.consistency import free_space_votes
+
+    poses, cams, _ = _setup()
+    fb = FX * 0.1
+    # every image sees a wall at 2 m; a point at 1 m floats in front of it in the two
+    # other images, a point at 2 m lies on it, one at 3 m is hidden behind it
+    disp = {"side": [np.full((H, W), fb / 2.0, np.float32) for _ in range(3)]}
+    pts = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 2.0], [0.0, 0.0, 3.0]])
+    prov = np.zeros((3, 4), np.int32)
+    assert free_space_votes(pts, prov, poses, cams, disp).tolist() == [2, 0, 0]
+    # an image without a valid disparity there abstains
+    disp["side"][1][:] = np.nan
+    assert free_space_votes(pts, prov, poses, cams, disp).tolist() == [1, 0, 0]
+    # within the relative tolerance is not a violation: 1.9 m before a 2 m wall at 10 %
+    near = np.array([[0.0, 0.0, 1.9]])
+    assert free_space_votes(near, prov[:1], poses, cams, disp, tolerance=0.1).tolist() == [0]
+    assert free_space_votes(near, prov[:1], poses, cams, disp, tolerance=0.01).tolist() == [1]
+
+
+def test_fragment_filter_drops_small_isolated_plant_pieces():
+    from vinedata.clouds.consistency import fragment_filter
+
+    line = np.c_[np.linspace(0, 0.5, 200), np.zeros(200), np.zeros(200)]  # 0.5 m cane
+    piece = np.c_[np.linspace(0, 0.02, 10), np.full(10, 0.3), np.zeros(10)]  # 2 cm, 30 cm off
+    bg = np.array([[5.0, 5.0, 5.0]])  # background is never judged
+    pts = np.concatenate([line, piece, bg])
+    cls = np.r_[np.full(210, F.CANE), F.BACKGROUND].astype(np.uint8)
+    keep = fragment_filter(pts, cls, min_points=50)
+    assert keep[:200].all() and not keep[200:210].any() and keep[210]
+    assert fragment_filter(pts, cls, min_points=0).all()

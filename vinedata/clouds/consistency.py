@@ -10,8 +10,15 @@ point falls on background. So:
     silhouette_votes   per point: in how many other images it lands inside the frame
                        (`seen`) and on a non-background pixel of that image's class map
                        (`hits`, the map dilated by `dilate_px` for pose and mask error)
-    silhouette_filter  keep points of the plant classes with hits >= share * seen (points
-                       no other image sees, and background points, are kept)
+    free_space_votes   per point: in how many other images it lies in front of the surface
+                       that image's disparity sees there, by more than `tolerance` of its
+                       depth (`violations`: had the point been real, that image would
+                       have seen it instead)
+    fragment_filter    drop small isolated pieces of plant points (what the checks above
+                       leave of a cane piece placed wholesale at a wrong depth)
+    silhouette_filter  keep points of the plant classes with hits >= share * seen and at
+                       most `max_violations` violations (points no other image sees, and
+                       background points, are kept)
 
 The class maps are the same the points' classes come from (predicted masks, labels or
 truth), so the filter needs nothing a real user lacks; unlabelled images (255) abstain.
@@ -41,6 +48,53 @@ def _plant_map(classes: np.ndarray, dilate_px: int) -> np.ndarray | None:
     return fg.astype(bool)
 
 
+def _pixels(pts: np.ndarray, pose: np.ndarray, K: np.ndarray, shape: tuple[int, int],
+            min_depth_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Columns, rows, camera depth of `pts` in one image, and which land inside its frame."""
+    n = len(pts)
+    T = np.linalg.inv(np.asarray(pose, np.float64))
+    q = pts @ T[:3, :3].T + T[:3, 3]
+    z = q[:, 2]
+    front = z > min_depth_m
+    u = np.full(n, -1, np.int64)
+    v = np.full(n, -1, np.int64)
+    u[front] = np.rint(K[0, 0] * q[front, 0] / z[front] + K[0, 2])
+    v[front] = np.rint(K[1, 1] * q[front, 1] / z[front] + K[1, 2])
+    h, w = shape
+    return u, v, z, front & (u >= 0) & (v >= 0) & (u < w) & (v < h)
+
+
+def free_space_votes(points: np.ndarray, provenance: np.ndarray,
+                     poses: Mapping[str, np.ndarray], cameras: Mapping[str, F.Camera],
+                     disparities: Mapping[str, Sequence[np.ndarray]], tolerance: float = 0.015,
+                     min_depth_m: float = 0.05) -> np.ndarray:
+    """Per point, the other images in which it lies in front of the surface they see.
+
+    In image j the point has disparity d = fx*B/z_j; where d exceeds the image's own
+    disparity at the pixel by more than `tolerance` * d (a relative depth margin: 1.5 % is
+    1.5 cm at 1 m, whatever the resolution), the point floats in space image j saw
+    through (a violation). Invalid (NaN) disparity abstains, as does a point behind the
+    surface (occluded there: no evidence).
+    """
+    pts = np.asarray(points, np.float64)
+    violations = np.zeros(len(pts), np.int32)
+    for pair, maps in disparities.items():
+        pi = F.PAIRS.index(pair)
+        K = np.asarray(cameras[pair].K, np.float64)
+        fb = float(K[0, 0]) * float(cameras[pair].baseline_m)
+        for pos, disp in enumerate(maps):
+            disp = np.asarray(disp)
+            u, v, z, inside = _pixels(pts, poses[pair][pos], K, disp.shape, min_depth_m)
+            inside &= ~((provenance[:, 0] == pi) & (provenance[:, 1] == pos))
+            idx = np.flatnonzero(inside)
+            seen_d = disp[v[idx], u[idx]]
+            d = fb / z[idx]
+            with np.errstate(invalid="ignore"):
+                ahead = d * (1.0 - tolerance) > seen_d  # NaN compares False: abstains
+            violations[idx[ahead]] += 1
+    return violations
+
+
 def silhouette_votes(points: np.ndarray, provenance: np.ndarray,
                      poses: Mapping[str, np.ndarray], cameras: Mapping[str, F.Camera],
                      class_maps: Mapping[str, Sequence[np.ndarray]], dilate_px: int = 1,
@@ -61,16 +115,7 @@ def silhouette_votes(points: np.ndarray, provenance: np.ndarray,
             fg = _plant_map(cls, dilate_px)
             if fg is None:
                 continue
-            h, w = fg.shape
-            T = np.linalg.inv(np.asarray(poses[pair][pos], np.float64))
-            q = pts @ T[:3, :3].T + T[:3, 3]
-            z = q[:, 2]
-            front = z > min_depth_m
-            u = np.full(n, -1, np.int64)
-            v = np.full(n, -1, np.int64)
-            u[front] = np.rint(K[0, 0] * q[front, 0] / z[front] + K[0, 2])
-            v[front] = np.rint(K[1, 1] * q[front, 1] / z[front] + K[1, 2])
-            inside = front & (u >= 0) & (v >= 0) & (u < w) & (v < h)
+            u, v, _, inside = _pixels(pts, poses[pair][pos], K, fg.shape, min_depth_m)
             inside &= ~((provenance[:, 0] == pi) & (provenance[:, 1] == pos))
             idx = np.flatnonzero(inside)
             seen[idx] += 1
@@ -81,9 +126,13 @@ def silhouette_votes(points: np.ndarray, provenance: np.ndarray,
 def silhouette_filter(points: np.ndarray, classes: np.ndarray, provenance: np.ndarray,
                       poses: Mapping[str, np.ndarray], cameras: Mapping[str, F.Camera],
                       class_maps: Mapping[str, Sequence[np.ndarray]], share: float = 0.75,
-                      dilate_px: int = 1) -> np.ndarray:
+                      dilate_px: int = 1,
+                      disparities: Mapping[str, Sequence[np.ndarray]] | None = None,
+                      max_violations: int | None = None, tolerance: float = 0.015) -> np.ndarray:
     """Keep mask: plant-class points that at least `share` of the other images see on a plant
-    pixel; background points and points no other image sees are kept."""
+    pixel and (with `disparities` and `max_violations`) that float in front of at most
+    `max_violations` images' surfaces; background points and points no other image sees
+    are kept."""
     plant = (np.asarray(classes) != F.BACKGROUND) & (np.asarray(classes) != F.UNLABELLED)
     keep = np.ones(len(points), bool)
     if not plant.any():
@@ -91,8 +140,40 @@ def silhouette_filter(points: np.ndarray, classes: np.ndarray, provenance: np.nd
     idx = np.flatnonzero(plant)
     hits, seen = silhouette_votes(np.asarray(points)[idx], np.asarray(provenance)[idx], poses,
                                   cameras, class_maps, dilate_px)
-    keep[idx] = (seen == 0) | (hits >= share * seen)
+    ok = (seen == 0) | (hits >= share * seen)
+    if disparities is not None and max_violations is not None:
+        ok &= free_space_votes(np.asarray(points)[idx], np.asarray(provenance)[idx], poses,
+                               cameras, disparities, tolerance) <= max_violations
+    keep[idx] = ok
     return keep
 
 
-__all__ = ["silhouette_filter", "silhouette_votes"]
+def fragment_filter(points: np.ndarray, classes: np.ndarray, min_points: int,
+                    cell_m: float = 0.01) -> np.ndarray:
+    """Keep mask without the plant fragments: connected pieces (occupied `cell_m` cells,
+    26-connected) of the plant-class points holding fewer than `min_points` points.
+
+    What survives the multi-view checks wrongly is mostly a short piece of cane placed
+    wholesale at a wrong depth, away from everything else; a real cane, seen in pieces
+    between occluders, stays within a cell of its neighbours' points.
+    """
+    from scipy import ndimage
+
+    classes = np.asarray(classes)
+    plant = (classes != F.BACKGROUND) & (classes != F.UNLABELLED)
+    keep = np.ones(len(points), bool)
+    if min_points <= 1 or not plant.any():
+        return keep
+    idx = np.flatnonzero(plant)
+    ijk = np.floor(np.asarray(points, np.float64)[idx] / cell_m).astype(np.int64)
+    ijk -= ijk.min(0)
+    grid = np.zeros(ijk.max(0) + 1, bool)
+    grid[tuple(ijk.T)] = True
+    labels, _ = ndimage.label(grid, structure=np.ones((3, 3, 3), bool))
+    lab = labels[tuple(ijk.T)]
+    counts = np.bincount(lab)
+    keep[idx] = counts[lab] >= min_points
+    return keep
+
+
+__all__ = ["fragment_filter", "free_space_votes", "silhouette_filter", "silhouette_votes"]

@@ -28,7 +28,7 @@ from typing import Sequence
 import numpy as np
 
 from vinedata import format as F
-from vinedata.clouds.consistency import silhouette_filter
+from vinedata.clouds.consistency import fragment_filter, silhouette_filter
 from vinedata.clouds.dilation import apply_dilation
 from vinedata.clouds.file import KIND, write_scan_cloud
 from vinedata.clouds.params import CloudParams
@@ -124,13 +124,15 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
         cams = {pair: read_camera(scan, pair) for pair in pairs}
         per_image: dict[str, list[ImagePoints]] = {}
         class_maps: dict[str, list[np.ndarray]] = {}
+        disparities: dict[str, list[np.ndarray]] = {}
         for pair in pairs:
             cam = cams[pair]
-            per_image[pair], class_maps[pair] = [], []
+            per_image[pair], class_maps[pair], disparities[pair] = [], [], []
             for pos in range(F.N_POSITIONS):
                 d = image_disparity(scan, pair, pos, cam, p)
                 cls = source.image(scan, pair, pos)
                 class_maps[pair].append(cls)
+                disparities[pair].append(d)
                 if p.dilate_px is not None:
                     cls = apply_dilation(cls, p.dilate_px)
                 ip = camera_points(d, scan.image(pair, "left", pos), cls, cam,
@@ -151,7 +153,8 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
         source.close()
         vf.close()
     t2 = time.perf_counter()
-    out = fuse(per_image, poses, p, report, cameras=cams, class_maps=class_maps)
+    out = fuse(per_image, poses, p, report, cameras=cams, class_maps=class_maps,
+               disparities=disparities)
     out["info"]["pole"] = pole_distance(out["points"], out["classes"], out["poses"],
                                         {k: c.baseline_m for k, c in cams.items()})
     out["info"]["seconds"] = {"points": round(t1 - t0, 3), "registration": round(t2 - t1, 3),
@@ -161,7 +164,8 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
 
 def fuse(per_image: dict[str, list[ImagePoints]], poses: dict[str, np.ndarray], p: CloudParams,
          report: dict | None = None, cameras: dict[str, F.Camera] | None = None,
-         class_maps: dict[str, list[np.ndarray]] | None = None) -> dict:
+         class_maps: dict[str, list[np.ndarray]] | None = None,
+         disparities: dict[str, list[np.ndarray]] | None = None) -> dict:
     """Image clouds into one world cloud: placement, silhouette filter (with `cameras` and
     `class_maps`), overlap filter, voxel downsampling."""
     pts, cols, cls, prov, dist = [], [], [], [], []
@@ -183,7 +187,8 @@ def fuse(per_image: dict[str, list[ImagePoints]], poses: dict[str, np.ndarray], 
     n_silhouette = n_raw
     if p.silhouette_share is not None and class_maps is not None and n_raw:
         keep = silhouette_filter(points, classes, provenance, poses, cameras, class_maps,
-                                 p.silhouette_share, p.silhouette_dilate_px)
+                                 p.silhouette_share, p.silhouette_dilate_px, disparities,
+                                 p.free_space_violations, p.free_space_tolerance)
         points, colors, classes, provenance, dist = (points[keep], colors[keep], classes[keep],
                                                      provenance[keep], dist[keep])
         n_silhouette = len(points)
@@ -194,6 +199,9 @@ def fuse(per_image: dict[str, list[ImagePoints]], poses: dict[str, np.ndarray], 
     if p.voxel_m > 0 and len(points):
         keep, _ = voxel_downsample(points, classes, p.voxel_m)
         keep.sort()
+        points, colors, classes, provenance = points[keep], colors[keep], classes[keep], provenance[keep]
+    if p.fragment_min_points > 1 and len(points):
+        keep = fragment_filter(points, classes, p.fragment_min_points)
         points, colors, classes, provenance = points[keep], colors[keep], classes[keep], provenance[keep]
     info = {"n_image_points": int(n_raw), "n_after_silhouette": int(n_silhouette),
             "n_after_overlap": int(n_filtered),

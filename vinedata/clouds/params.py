@@ -29,6 +29,10 @@ class CloudParams:
     silhouette_share: float | None = 0.75  # keep plant points that this share of the other
     # images see on a plant pixel (vinedata.clouds.consistency); None disables
     silhouette_dilate_px: int = 1  # the other images' plant pixels dilated by this much
+    free_space_violations: int | None = 1  # ... and that float in front of the surface at
+    # most this many other images see (None: no free-space check)
+    free_space_tolerance: float = 0.015  # in front by more than this share of the depth
+    fragment_min_points: int = 50  # drop isolated plant pieces of fewer points (0: keep all)
     register: bool = True  # ICP refinement of the initial poses
     icp: ICPParams = field(default_factory=ICPParams)
     sgbm: SGBMParams = field(default_factory=SGBMParams)
@@ -46,6 +50,12 @@ class CloudParams:
         if self.silhouette_share is not None and not 0.0 <= self.silhouette_share <= 1.0:
             raise VineError(f"silhouette share must be in [0, 1] (or None to disable), got "
                             f"{self.silhouette_share}")
+        if self.free_space_violations is not None and self.free_space_violations < 0:
+            raise VineError(f"free-space violations must be >= 0 (or None to disable), got "
+                            f"{self.free_space_violations}")
+        if not 0.0 <= self.free_space_tolerance < 1.0 or self.fragment_min_points < 0:
+            raise VineError(f"free-space tolerance must be in [0, 1) and fragment_min_points "
+                            f">= 0, got {self.free_space_tolerance}, {self.fragment_min_points}")
         if self.silhouette_dilate_px < 0:
             raise VineError(f"silhouette dilation must be >= 0 pixels, got "
                             f"{self.silhouette_dilate_px}")

@@ -16,7 +16,7 @@ import numpy as np
 
 from vinedata import format as F
 from vinedata.clouds.params import CloudParams
-from vinedata.clouds.stereo import depth_to_disparity, disparity_to_points, sgbm_disparity
+from vinedata.clouds.stereo import depth_to_disparity, disparity_to_points, match_disparity
 from vinedata.errors import VineError
 
 
@@ -76,9 +76,13 @@ def image_disparity(scan, pair: str, pos: int, cam: F.Camera, p: CloudParams) ->
         d = scan.disparity(pair, pos)
         how = "stored disparity"
     else:
-        d = sgbm_disparity(scan.image(pair, "left", pos), scan.image(pair, "right", pos),
-                           cam.fx, cam.baseline_m, p.sgbm)
-        how = "SGBM disparity"
+        left, right = scan.image(pair, "left", pos), scan.image(pair, "right", pos)
+        if left.shape != right.shape:
+            raise VineError(f"{_where(scan.vf.path, scan.scan_id, pair, pos)}: left image is "
+                            f"{left.shape[1]}x{left.shape[0]}, right {right.shape[1]}x"
+                            f"{right.shape[0]}: a stereo pair must be the same size")
+        d = match_disparity(left, right, cam.fx, cam.baseline_m, p.sgbm)
+        how = "matched disparity"
     h, w = scan.image_shape(pair)
     if d.shape != (h, w):
         raise VineError(f"{_where(scan.vf.path, scan.scan_id, pair, pos)}: {how} is "

@@ -3,16 +3,24 @@ to the central pole the vine grows on" (§IV-D), from data a real user has.
 
     central_post   the post points of the vine's own post: the run of post points along the
                    slider nearest the slider's middle (a neighbour's post may be in view)
-    post_axis      the post's axis: its direction by PCA (the post is the vertical), its
-                   centre by a circle fit of the points projected across it (stereo sees
-                   only the robot-facing side, so the points' centroid lies about a radius
-                   in front of the axis)
+    post_axis      the post's axis direction by PCA (the post is the vertical)
+    silhouette_centre  its centre: the width along the rail is its diameter, the median
+                   depth of its middle third the front surface (stereo sees only the
+                   robot-facing side, and its noise runs along the rays, which pulls a
+                   circle fit towards the camera; `centre="circle"` keeps that fit)
     pole_distance  mean over the side pair's slider positions of the horizontal distance,
                    across the rail, from the carriage (midway between the two cameras) to
                    the axis; the `pole` record of each scan of a clouds file
 
-A scan without enough post points gets a record with a NaN distance and the reason; the
-consumers (`vine vigor`) turn it into one error line naming the scan.
+Where the class maps have (almost) no post, as masks of a model that labels the post as
+cordon do, `tallest_column` finds it from the geometry instead: the post is the vine's
+tallest vertical structure of old wood (it stands 15-35 cm above the cordon wire the trunk
+ends at), so the band `COLUMN_TOP_M` below the top of the tallest column of post and cordon points near the
+slider's middle is post alone. The record's `source` says which was used.
+
+A scan where neither finds enough points gets a record with a NaN distance and the reason;
+the consumers (`vine vigor`) turn it into one error line naming the scan. World z is up
+(`vinedata.format`).
 """
 
 from __future__ import annotations
@@ -24,8 +32,13 @@ import numpy as np
 from vinedata import format as F
 
 MIN_POST_POINTS = 50  # fewer cannot place a 5 cm-radius cylinder
-METHOD = "post axis (PCA direction, circle-fit centre) to the side carriage, across the rail"
+METHOD = "post axis (PCA direction; centre from the width along the rail and the front depth) to the side carriage, across the rail"
 RADIUS_RANGE_M = (0.01, 0.25)  # a circle outside this is not a post: fall back to the centroid
+COLUMN_CELL_M = 0.02  # the horizontal grid in which vertical columns are found
+COLUMN_MIN_SPAN_M = 0.5  # a column: points spanning at least this height in one cell
+COLUMN_TOP_M = (0.02, 0.14)  # the band below the tallest column's top kept as the post:
+# under its cap (seen from above, a disc) and above the cordon (the post stands >= 15 cm
+# above the wire the trunk and arms end at)
 
 
 def carriage_centres(poses: np.ndarray, baseline_m: float) -> np.ndarray:
@@ -47,6 +60,38 @@ def central_post(post: np.ndarray, rail_point: np.ndarray, rail_dir: np.ndarray,
     # the run whose centre lies nearest the slider's middle (s = 0)
     best = min(runs, key=lambda r: abs((r[0] + r[-1] + 1) * 0.5 * bin_m))
     return (b >= best[0]) & (b <= best[-1])
+
+
+def tallest_column(points: np.ndarray, rail_point: np.ndarray, rail_dir: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Keep masks (band, column): the COLUMN_TOP_M band under the top of the tallest
+    vertical column of `points` (post and cordon points) among the columns of the run
+    nearest the slider's middle, and that whole column (whose PCA gives the axis)."""
+    p = np.asarray(points, np.float64)
+    keep = np.zeros(len(p), bool)
+    column = np.zeros(len(p), bool)
+    if not len(p):
+        return keep, column
+    ij = np.floor(p[:, :2] / COLUMN_CELL_M).astype(np.int64)
+    cells, inv = np.unique(ij, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    n = len(cells)
+    zmax = np.full(n, -np.inf)
+    zmin = np.full(n, np.inf)
+    np.maximum.at(zmax, inv, p[:, 2])
+    np.minimum.at(zmin, inv, p[:, 2])
+    tall = (zmax - zmin) >= COLUMN_MIN_SPAN_M
+    if not tall.any():
+        return keep, column
+    cand = tall[inv]
+    # the columns of the vine in front of the slider's middle, not a neighbour's
+    near = central_post(p[cand], rail_point, rail_dir)
+    idx = np.flatnonzero(cand)[near]
+    top = np.percentile(p[idx, 2], 99)
+    z = p[idx, 2]
+    keep[idx[(z <= top - COLUMN_TOP_M[0]) & (z >= top - COLUMN_TOP_M[1])]] = True
+    column[idx] = True
+    return keep, column
 
 
 def fit_circle(xy: np.ndarray, iterations: int = 3) -> tuple[np.ndarray, float]:
@@ -92,38 +137,75 @@ def post_axis(post: np.ndarray) -> dict:
     return {"point": point, "direction": axis, "radius_m": radius, "centre": how}
 
 
+def silhouette_centre(post: np.ndarray, along: np.ndarray, across: np.ndarray
+                      ) -> tuple[np.ndarray, float]:
+    """Axis point and radius of a post seen from one side, robust to depth noise.
+
+    Stereo error lies along the viewing rays (`across`); the post's width along the rail
+    (`along`, the 1st to 99th percentile) is 2 r, and the median depth of the points in the
+    middle third of that width is the front surface, r (times 0.985, the mean of the
+    circle's depth over that third) in front of the axis. A circle fit to the same noisy
+    half-shell is pulled towards the camera.
+    """
+    p = np.asarray(post, np.float64)
+    mean = p.mean(0)
+    s, t = (p - mean) @ along, (p - mean) @ across
+    lo, hi = np.percentile(s, [1.0, 99.0])
+    r = 0.5 * (hi - lo)
+    sc = 0.5 * (hi + lo)
+    mid = np.abs(s - sc) < 0.3 * r
+    front = float(np.median(t[mid])) if mid.any() else float(np.median(t))
+    return mean + sc * along + (front + 0.985 * r) * across, float(r)
+
+
 def pole_distance(points: np.ndarray, classes: np.ndarray, poses: Mapping[str, np.ndarray],
-                  baselines: Mapping[str, float]) -> dict:
+                  baselines: Mapping[str, float], centre: str = "silhouette") -> dict:
     """A scan's pole record: `pole_distance_m` (NaN when it cannot be measured), `method`,
     `n_post_points` (of the central post), and the fitted axis or the `reason` it failed."""
     record = {F.A_POLE_DISTANCE: float("nan"), "method": METHOD, "n_post_points": 0}
     pair = "side" if "side" in poses else next(iter(poses), None)
     if pair is None:
         return {**record, "reason": "no camera poses"}
-    post = np.asarray(points, np.float64)[np.asarray(classes) == F.POST]
-    if len(post) < MIN_POST_POINTS:
-        return {**record, "n_post_points": int(len(post)),
-                "reason": f"{len(post)} post points (at least {MIN_POST_POINTS} needed)"}
+    points, classes = np.asarray(points, np.float64), np.asarray(classes)
+    post = points[classes == F.POST]
     centres = carriage_centres(poses[pair], baselines[pair])
     rail = centres[-1] - centres[0]
     mid = centres.mean(0)
-    sel = central_post(post, mid, rail / (np.linalg.norm(rail) + 1e-12))
-    post = post[sel]
+    rail_dir = rail / (np.linalg.norm(rail) + 1e-12)
+    source = "post points"
+    if len(post) >= MIN_POST_POINTS:
+        post = post[central_post(post, mid, rail_dir)]
+    axis_points = post
     if len(post) < MIN_POST_POINTS:
-        return {**record, "n_post_points": int(len(post)),
-                "reason": f"{len(post)} points on the central post (at least "
-                          f"{MIN_POST_POINTS} needed)"}
-    ax = post_axis(post)
+        wood = points[(classes == F.POST) | (classes == F.CORDON)]
+        band, whole = tallest_column(wood, mid, rail_dir)
+        column, axis_points = wood[band], wood[whole]
+        if len(column) < MIN_POST_POINTS:
+            return {**record, "n_post_points": int(len(post)),
+                    "reason": f"{len(post)} post points and no vertical column of post or "
+                              f"cordon points to take for the post (at least "
+                              f"{MIN_POST_POINTS} points needed)"}
+        post, source = column, (f"{COLUMN_TOP_M[0]:g}-{COLUMN_TOP_M[1]:g} m below the top of "
+                                f"the tallest post/cordon column (only {len(post)} post points)")
+    ax = post_axis(post) if axis_points is post else {**post_axis(post),
+                                                       "direction": post_axis(axis_points)["direction"]}
     up = ax["direction"]
     # "horizontal" is across the post, the one vertical a cloud surely has
     along = rail - (rail @ up) * up
-    across = np.cross(up, along / (np.linalg.norm(along) + 1e-12))
-    dist = np.abs((ax["point"] - centres) @ across)
+    along /= np.linalg.norm(along) + 1e-12
+    across = np.cross(up, along)
+    if (post.mean(0) - mid) @ across < 0:
+        across = -across  # from the robot towards the post
+    point = ax["point"]
+    if centre == "silhouette":
+        point, radius = silhouette_centre(post, along, across)
+        ax = {**ax, "radius_m": radius, "centre": "silhouette width and front depth"}
+    dist = np.abs((point - centres) @ across)
     return {**record, F.A_POLE_DISTANCE: float(dist.mean()), "n_post_points": int(len(post)),
-            "pair": pair, "axis_point": ax["point"].round(5).tolist(),
+            "source": source, "pair": pair, "axis_point": ax["point"].round(5).tolist(),
             "axis_direction": up.round(5).tolist(), "post_radius_m": round(ax["radius_m"], 5),
             "centre": ax["centre"]}
 
 
 __all__ = ["MIN_POST_POINTS", "carriage_centres", "central_post", "fit_circle", "pole_distance",
-           "post_axis"]
+           "post_axis", "tallest_column"]

@@ -42,6 +42,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="keep cane/cordon/post points that at least SHARE of the scan's other "
                         "images see on a plant pixel of their class map (drops block matching's "
                         "smeared cane pixels); 0 disables (default: 0.75)")
+    p.add_argument("--free-space", type=int, default=1, metavar="N",
+                   help="... and that float in front of the surface at most N other images "
+                        "see there (their own disparity says they saw through the point); "
+                        "-1 disables (default: 1)")
+    p.add_argument("--min-fragment", type=int, default=50, metavar="N",
+                   help="drop isolated pieces of plant points (1 cm-connected) with fewer than "
+                        "N points; 0 keeps all (default: 50)")
     p.add_argument("--no-icp", action="store_true",
                    help="keep the stored initial poses (no ICP refinement)")
     p.add_argument("--pixel-step", type=int, default=1, metavar="N",
@@ -97,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
                        voxel_m=args.voxel, pixel_step=args.pixel_step,
                        overlap_ratio=args.overlap_ratio if args.overlap_ratio > 0 else None,
                        silhouette_share=args.silhouette if args.silhouette > 0 else None,
+                       free_space_violations=args.free_space if args.free_space >= 0 else None,
+                       fragment_min_points=args.min_fragment,
                        register=not args.no_icp)
     for d in folders:
         d.mkdir(exist_ok=True)
