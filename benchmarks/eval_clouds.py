@@ -38,8 +38,8 @@ from vinedata.clouds.registration import common_motion, registration_errors  # n
 from vinedata.store import VineFile  # noqa: E402
 
 VARIANTS = {
-    "true disparity, overlap filter": dict(disparity="stored"),
-    "true disparity, no filter": dict(disparity="stored", overlap_ratio=None),
+    "true disparity (oracle), overlap filter": dict(disparity="truth"),
+    "true disparity (oracle), no filter": dict(disparity="truth", overlap_ratio=None),
     "SGBM, overlap filter": dict(disparity="sgbm"),
     "SGBM, no filter": dict(disparity="sgbm", overlap_ratio=None),
     "SGBM, overlap filter, dilate 1 px": dict(disparity="sgbm", dilate_px=1),

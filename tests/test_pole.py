@@ -103,3 +103,18 @@ def test_silhouette_centre_is_unbiased_by_depth_noise_where_a_circle_fit_is_not(
     circ = pole_distance(post, cls, {"side": _rail(1.0)}, {"side": 0.1}, centre="circle")
     assert abs(sil[F.A_POLE_DISTANCE] - 1.0) < 0.004
     assert abs(circ[F.A_POLE_DISTANCE] - 1.0) > abs(sil[F.A_POLE_DISTANCE] - 1.0)
+
+
+def test_post_cylinder_selects_the_post_not_the_trunk_beside_it():
+    from vinedata.clouds.pole import post_cylinder
+
+    rng = np.random.default_rng(5)
+    post = _post(0.0, 0.055, 3000, rng)
+    trunk = _post(0.12, 0.03, 1500, rng)
+    trunk = trunk[trunk[:, 2] < 1.55]
+    pts = np.concatenate([post, trunk])
+    rec = pole_distance(pts, np.full(len(pts), F.CORDON, np.uint8), {"side": _rail(0.95)},
+                        {"side": 0.1})
+    hit = post_cylinder(pts, rec)
+    assert hit[:3000].mean() > 0.99 and hit[3000:].mean() < 0.05
+    assert not post_cylinder(pts, {F.A_POLE_DISTANCE: float("nan")}).any()

@@ -1,6 +1,7 @@
 """Multi-view silhouette filter (`vinedata.clouds.consistency`) on constructed cameras."""
 
 import numpy as np
+import pytest
 
 from vinedata import format as F
 from vinedata.clouds.consistency import silhouette_filter, silhouette_votes
@@ -93,3 +94,18 @@ def test_fragment_filter_drops_small_isolated_plant_pieces():
     keep = fragment_filter(pts, cls, min_points=50)
     assert keep[:200].all() and not keep[200:210].any() and keep[210]
     assert fragment_filter(pts, cls, min_points=0).all()
+
+
+def test_multiview_average_moves_a_point_to_the_mean_of_agreeing_views():
+    from vinedata.clouds.consistency import multiview_average
+
+    poses, cams, _ = _setup()
+    fb = FX * 0.1
+    # views 1 and 2 see a wall at exactly 1 m; view 0's point is 1 cm too far
+    disp = {"side": [np.full((H, W), fb / 1.0, np.float32) for _ in range(3)]}
+    pts = np.array([[0.0, 0.0, 1.01], [0.0, 0.0, 1.5]])
+    prov = np.zeros((2, 4), np.int32)
+    moved, agree = multiview_average(pts, prov, poses, cams, disp, tolerance=0.015)
+    assert agree.tolist() == [2, 0]  # the point 50 cm off agrees with nothing: left alone
+    assert moved[0, 2] == pytest.approx((1.01 + 1.0 + 1.0) / 3, abs=1e-9)
+    assert np.allclose(moved[1], pts[1])

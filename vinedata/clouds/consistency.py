@@ -14,6 +14,8 @@ point falls on background. So:
                        that image's disparity sees there, by more than `tolerance` of its
                        depth (`violations`: had the point been real, that image would
                        have seen it instead)
+    multiview_average  move each plant point to the mean of its observations by the other
+                       images that agree with it (stereo noise averaged across views)
     fragment_filter    drop small isolated pieces of plant points (what the checks above
                        leave of a cane piece placed wholesale at a wrong depth)
     silhouette_filter  keep points of the plant classes with hits >= share * seen and at
@@ -93,6 +95,44 @@ def free_space_votes(points: np.ndarray, provenance: np.ndarray,
                 ahead = d * (1.0 - tolerance) > seen_d  # NaN compares False: abstains
             violations[idx[ahead]] += 1
     return violations
+
+
+def multiview_average(points: np.ndarray, provenance: np.ndarray,
+                      poses: Mapping[str, np.ndarray], cameras: Mapping[str, F.Camera],
+                      disparities: Mapping[str, Sequence[np.ndarray]], tolerance: float = 0.015,
+                      min_depth_m: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Each point moved to the mean of itself and the other images' views of it: (points,
+    number of images that agreed).
+
+    Where image j's disparity at the point's pixel gives a depth within `tolerance` of the
+    point's own depth in j, the surface point image j measured there is a second,
+    independent observation of the same spot; stereo error runs along each camera's rays,
+    in different directions per camera, so the mean of the agreeing observations is nearer
+    the surface than any one of them (the fusion step of multi-view stereo, e.g. COLMAP's).
+    """
+    pts = np.asarray(points, np.float64)
+    total = pts.copy()
+    agree = np.zeros(len(pts), np.int32)
+    for pair, maps in disparities.items():
+        pi = F.PAIRS.index(pair)
+        K = np.asarray(cameras[pair].K, np.float64)
+        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        fb = float(fx) * float(cameras[pair].baseline_m)
+        for pos, disp in enumerate(maps):
+            disp = np.asarray(disp)
+            pose = np.asarray(poses[pair][pos], np.float64)
+            u, v, z, inside = _pixels(pts, pose, K, disp.shape, min_depth_m)
+            inside &= ~((provenance[:, 0] == pi) & (provenance[:, 1] == pos))
+            idx = np.flatnonzero(inside)
+            dj = disp[v[idx], u[idx]].astype(np.float64)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                zj = fb / dj
+                ok = np.abs(zj - z[idx]) <= tolerance * z[idx]
+            idx, zj = idx[ok], zj[ok]
+            cam = np.c_[(u[idx] - cx) * zj / fx, (v[idx] - cy) * zj / fy, zj]
+            total[idx] += cam @ pose[:3, :3].T + pose[:3, 3]
+            agree[idx] += 1
+    return total / (1 + agree)[:, None], agree
 
 
 def silhouette_votes(points: np.ndarray, provenance: np.ndarray,
@@ -176,4 +216,4 @@ def fragment_filter(points: np.ndarray, classes: np.ndarray, min_points: int,
     return keep
 
 
-__all__ = ["fragment_filter", "free_space_votes", "silhouette_filter", "silhouette_votes"]
+__all__ = ["fragment_filter", "free_space_votes", "multiview_average", "silhouette_filter", "silhouette_votes"]

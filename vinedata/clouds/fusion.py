@@ -10,6 +10,7 @@ The steps, in the paper's order, each one function:
                        (`vinedata.clouds.registration`)
     silhouette_filter  drop plant points that the other images see on background: block
                        matching's smeared cane pixels (`vinedata.clouds.consistency`)
+    multiview_average  plant points moved to the mean of the other images' agreeing views
     overlap_filter     where several cameras see a region, drop the points of cameras
                        significantly farther away than the nearest one
     voxel_downsample   one point per voxel and class
@@ -28,11 +29,11 @@ from typing import Sequence
 import numpy as np
 
 from vinedata import format as F
-from vinedata.clouds.consistency import fragment_filter, silhouette_filter
+from vinedata.clouds.consistency import fragment_filter, multiview_average, silhouette_filter
 from vinedata.clouds.dilation import apply_dilation
 from vinedata.clouds.file import KIND, write_scan_cloud
 from vinedata.clouds.params import CloudParams
-from vinedata.clouds.pole import pole_distance
+from vinedata.clouds.pole import pole_distance, post_cylinder
 from vinedata.clouds.points import ClassSource, ImagePoints, camera_points, image_disparity, read_camera
 from vinedata.clouds.registration import register_scan
 from vinedata.clouds.stereo import transform
@@ -155,8 +156,17 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
     t2 = time.perf_counter()
     out = fuse(per_image, poses, p, report, cameras=cams, class_maps=class_maps,
                disparities=disparities)
-    out["info"]["pole"] = pole_distance(out["points"], out["classes"], out["poses"],
-                                        {k: c.baseline_m for k, c in cams.items()})
+    pole = pole_distance(out["points"], out["classes"], out["poses"],
+                         {k: c.baseline_m for k, c in cams.items()})
+    if p.relabel_post and pole.get("source", "post points") != "post points":
+        # the masks missed the post (labelled it cordon): the geometry's post is post
+        hit = post_cylinder(out["points"], pole) & (out["classes"] == F.CORDON)
+        out["classes"] = out["classes"].copy()
+        out["classes"][hit] = F.POST
+        pole["relabelled_points"] = int(hit.sum())
+        out["info"]["class_counts"] = {F.CLASSES[c] if c < len(F.CLASSES) else "unknown": int(n)
+                                       for c, n in zip(*np.unique(out["classes"], return_counts=True))}
+    out["info"]["pole"] = pole
     out["info"]["seconds"] = {"points": round(t1 - t0, 3), "registration": round(t2 - t1, 3),
                               "fusion": round(time.perf_counter() - t2, 3)}
     return out
@@ -192,6 +202,12 @@ def fuse(per_image: dict[str, list[ImagePoints]], poses: dict[str, np.ndarray], 
         points, colors, classes, provenance, dist = (points[keep], colors[keep], classes[keep],
                                                      provenance[keep], dist[keep])
         n_silhouette = len(points)
+    if p.multiview_average and disparities is not None and cameras is not None and len(points):
+        plant = (classes != F.BACKGROUND) & (classes != F.UNLABELLED)
+        moved, _ = multiview_average(points[plant], provenance[plant], poses, cameras,
+                                     disparities, p.free_space_tolerance)
+        points = points.copy()
+        points[plant] = moved.astype(points.dtype)
     if p.overlap_ratio is not None and n_raw:
         keep = overlap_filter(points, dist, p.overlap_ratio, p.overlap_voxel_m)
         points, colors, classes, provenance = points[keep], colors[keep], classes[keep], provenance[keep]

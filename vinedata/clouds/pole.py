@@ -18,6 +18,10 @@ tallest vertical structure of old wood (it stands 15-35 cm above the cordon wire
 ends at), so the band `COLUMN_TOP_M` below the top of the tallest column of post and cordon points near the
 slider's middle is post alone. The record's `source` says which was used.
 
+When the post was found that way, `post_cylinder` gives the cordon points within its radius
+(+1 cm) of its axis, which `vine data clouds` relabels post (`relabel_post`, on by
+default): they are not old wood, and would otherwise enter the skeleton input.
+
 A scan where neither finds enough points gets a record with a NaN distance and the reason;
 the consumers (`vine vigor`) turn it into one error line naming the scan. World z is up
 (`vinedata.format`).
@@ -178,8 +182,8 @@ def pole_distance(points: np.ndarray, classes: np.ndarray, poses: Mapping[str, n
     axis_points = post
     if len(post) < MIN_POST_POINTS:
         wood = points[(classes == F.POST) | (classes == F.CORDON)]
-        band, whole = tallest_column(wood, mid, rail_dir)
-        column, axis_points = wood[band], wood[whole]
+        band, _ = tallest_column(wood, mid, rail_dir)
+        column, axis_points = wood[band], None
         if len(column) < MIN_POST_POINTS:
             return {**record, "n_post_points": int(len(post)),
                     "reason": f"{len(post)} post points and no vertical column of post or "
@@ -187,8 +191,10 @@ def pole_distance(points: np.ndarray, classes: np.ndarray, poses: Mapping[str, n
                               f"{MIN_POST_POINTS} points needed)"}
         post, source = column, (f"{COLUMN_TOP_M[0]:g}-{COLUMN_TOP_M[1]:g} m below the top of "
                                 f"the tallest post/cordon column (only {len(post)} post points)")
+    # a short band has no principal axis of its own, and the column around it holds the
+    # trunk too: the fallback takes the world's vertical (z up, `vinedata.format`)
     ax = post_axis(post) if axis_points is post else {**post_axis(post),
-                                                       "direction": post_axis(axis_points)["direction"]}
+                                                       "direction": np.array([0.0, 0.0, 1.0])}
     up = ax["direction"]
     # "horizontal" is across the post, the one vertical a cloud surely has
     along = rail - (rail @ up) * up
@@ -202,10 +208,22 @@ def pole_distance(points: np.ndarray, classes: np.ndarray, poses: Mapping[str, n
         ax = {**ax, "radius_m": radius, "centre": "silhouette width and front depth"}
     dist = np.abs((point - centres) @ across)
     return {**record, F.A_POLE_DISTANCE: float(dist.mean()), "n_post_points": int(len(post)),
-            "source": source, "pair": pair, "axis_point": ax["point"].round(5).tolist(),
+            "source": source, "pair": pair, "axis_point": np.asarray(point).round(5).tolist(),
             "axis_direction": up.round(5).tolist(), "post_radius_m": round(ax["radius_m"], 5),
             "centre": ax["centre"]}
 
 
-__all__ = ["MIN_POST_POINTS", "carriage_centres", "central_post", "fit_circle", "pole_distance",
+def post_cylinder(points: np.ndarray, record: dict, margin_m: float = 0.01) -> np.ndarray:
+    """Mask of the points within the fitted post's radius + `margin_m` of its axis (any
+    height): the post as geometry found it, for relabelling where the masks missed it."""
+    if not np.isfinite(record.get(F.A_POLE_DISTANCE, np.nan)) or "axis_point" not in record:
+        return np.zeros(len(points), bool)
+    a = np.asarray(record["axis_point"], np.float64)
+    d = np.asarray(record["axis_direction"], np.float64)
+    q = np.asarray(points, np.float64) - a
+    radial = np.linalg.norm(q - np.outer(q @ d, d), axis=1)
+    return radial <= float(record["post_radius_m"]) + margin_m
+
+
+__all__ = ["MIN_POST_POINTS", "post_cylinder", "carriage_centres", "central_post", "fit_circle", "pole_distance",
            "post_axis", "tallest_column"]

@@ -49,6 +49,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--min-fragment", type=int, default=50, metavar="N",
                    help="drop isolated pieces of plant points (1 cm-connected) with fewer than "
                         "N points; 0 keeps all (default: 50)")
+    p.add_argument("--no-average", action="store_true",
+                   help="keep each plant point where its own image put it (default: moved to "
+                        "the mean of the other images' observations that agree with it)")
+    p.add_argument("--no-post-geometry", action="store_true",
+                   help="where the masks have no post, keep the cordon points of the post that "
+                        "the pole measurement found by geometry as cordon (default: relabelled "
+                        "post, so they stay out of the skeleton input)")
     p.add_argument("--no-icp", action="store_true",
                    help="keep the stored initial poses (no ICP refinement)")
     p.add_argument("--pixel-step", type=int, default=1, metavar="N",
@@ -106,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
                        silhouette_share=args.silhouette if args.silhouette > 0 else None,
                        free_space_violations=args.free_space if args.free_space >= 0 else None,
                        fragment_min_points=args.min_fragment,
+                       multiview_average=not args.no_average,
+                       relabel_post=not args.no_post_geometry,
                        register=not args.no_icp)
     for d in folders:
         d.mkdir(exist_ok=True)
