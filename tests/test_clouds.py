@@ -19,9 +19,10 @@ from vinedata.errors import VineError
 from vinedata.masks import write_masks_file
 from vinedata.validate import validate
 from vinedata.store import DatasetWriter
-from vinedata.testing import tiny_scan
+from vinedata.testing import NO_MULTIVIEW, NO_MULTIVIEW_ARGS, tiny_scan
 
-EXACT = dict(register=False, voxel_m=0.0, overlap_ratio=None, silhouette_share=None)
+EXACT = dict(register=False, voxel_m=0.0, overlap_ratio=None, silhouette_share=None,
+             multiview_average=False, fragment_min_points=0)
 
 
 def _write(path, scans):
@@ -153,7 +154,7 @@ def test_surface_distance_of_points_on_a_tube_is_zero():
 
 def test_build_clouds_file_and_reader(tiny_h5, tmp_path):
     out = build_clouds(tiny_h5, tmp_path / "c.h5", progress=False, labels="truth",
-                       voxel_m=0.01, register=False)
+                       voxel_m=0.01, register=False, **NO_MULTIVIEW)
     assert cloud_scan_ids(out) == ["scan000", "scan001"]
     c = load_scan_cloud(out, "scan001")
     assert isinstance(c, ScanCloud) and c.points.dtype == np.float32
@@ -254,7 +255,7 @@ def test_cli_clouds(tiny_h5, tmp_path, capsys):
     plydir.mkdir()
     rc = main(["data", "clouds", tiny_h5, str(tmp_path / "c.h5"), "--labels", "truth",
                "--no-icp", "--scans", "0:1", "--ply-dir", str(plydir), "--preview",
-               str(plydir), "--json"])
+               str(plydir), "--json", *NO_MULTIVIEW_ARGS])
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
     assert [s["scan_id"] for s in summary["scans"]] == ["scan000"]

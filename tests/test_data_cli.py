@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vinedata.testing import NO_MULTIVIEW_ARGS
 from vinedata import format as F
 from vinedata.release.convert import staging_dir
 from vinedata.release.export import export_raw
@@ -72,7 +73,7 @@ def test_every_json_is_one_valid_document_with_paths_as_strings(case, files, tmp
         "check-bad": (["check", files["skeletons"]], 1),  # records no dataset: problems
         "show": (["show", ds, "--out", tmp_path / "fig"], 0),
         "clouds": (["clouds", ds, tmp_path / "cl.h5", "--labels", "truth", "--no-icp",
-                    "--ply-dir", tmp_path / "ply"], 0),
+                    "--ply-dir", tmp_path / "ply", *NO_MULTIVIEW_ARGS], 0),
     }[case]
     capsys.readouterr()
     rc = main(["data", *map(str, argv), "--json"])
@@ -227,7 +228,7 @@ def test_ply_color_class_is_the_palette_and_image_is_the_camera(files, tmp_path)
 
     ds = files["dataset"]
     base = ["clouds", ds, tmp_path / "c.h5", "--labels", "truth", "--no-icp", "--voxel", "0",
-            "--overlap-ratio", "0", "--scans", "scan000"]
+            "--overlap-ratio", "0", "--scans", "scan000", *NO_MULTIVIEW_ARGS]
     r = vine(*base, "--ply-dir", tmp_path / "cls")
     assert r.returncode == 0, r.stderr
     c = load_scan_cloud(tmp_path / "c.h5", "scan000")

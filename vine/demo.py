@@ -148,6 +148,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     sec, _ = run("3. Fused point clouds", ["data", "clouds", data, clouds, *(mask_args or ["--labels", "truth"]),
                                            "--workers", args.workers, "--preview", out / "figures" / "clouds", *ow])
     _figures(sec, out / "figures" / "clouds", out)
+    from vinedata.clouds.file import cloud_scan_ids, load_scan_cloud
+
+    truth_pole = {s["scan_id"]: s["attrs"].get("pole_distance_m") for s in info["scans"]}
+    rows = []
+    for sid in cloud_scan_ids(clouds):
+        pole = load_scan_cloud(clouds, sid).pole
+        rows.append({"scan": sid, "measured pole distance (m)": pole.get("pole_distance_m"),
+                     "generator's (m)": truth_pole.get(sid),
+                     "from": pole.get("source", pole.get("reason", ""))})
+    sec.tables.append(Table(rows, caption="pole distance measured from the fused cloud's post "
+                                          "(what vine vigor uses) against the generator's value"))
 
     sec = report.section("4. Skeletons")
     for i, (method, extra) in enumerate((("graph", []), ("graph", ["--no-close-cycles"]),

@@ -14,6 +14,16 @@ from vinedata import format as F
 from vinedata.store import DatasetWriter
 
 
+# A tiny scan's images do not move with its cameras along the slider (the cane stripe stays
+# in the middle of every image), so the multi-view checks of `vine data clouds`
+# (`vinedata.clouds.consistency`) would judge the construction, not the code: tests of
+# other things on tiny scans switch them off with these.
+NO_MULTIVIEW = dict(silhouette_share=None, free_space_violations=None, multiview_average=False,
+                    fragment_min_points=0)
+NO_MULTIVIEW_ARGS = ["--silhouette", "0", "--free-space", "-1", "--no-average",
+                     "--min-fragment", "0"]
+
+
 def look_pose(position: np.ndarray, forward: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     """Camera-to-world pose (OpenCV axes) at `position` looking along `forward`."""
     z = np.asarray(forward, float)

@@ -26,10 +26,10 @@ class CloudParams:
     max_depth_m: float = 2.5  # ... and farther (stereo depth error grows as z^2)
     overlap_ratio: float | None = 1.1  # drop points this much farther than the nearest camera
     overlap_voxel_m: float = 0.02  # the cell size in which cameras' distances are compared
-    silhouette_share: float | None = 0.75  # keep plant points that this share of the other
+    silhouette_share: float | None = 0.9  # keep plant points that this share of the other
     # images see on a plant pixel (vinedata.clouds.consistency); None disables
     silhouette_dilate_px: int = 1  # the other images' plant pixels dilated by this much
-    free_space_violations: int | None = 1  # ... and that float in front of the surface at
+    free_space_violations: int | None = 0  # ... and that float in front of the surface at
     # most this many other images see (None: no free-space check)
     free_space_tolerance: float = 0.015  # in front by more than this share of the depth
     multiview_average: bool = True  # plant points moved to the mean of the other images'

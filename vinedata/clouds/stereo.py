@@ -38,8 +38,10 @@ class SGBMParams:
     disp12_max_diff: int = 1  # left-right consistency check tolerance (px)
     pre_filter_cap: int = 63
     mode: str = "sgbm_3way"  # "sgbm", "hh" (full 8-path, slower) or "sgbm_3way"
-    max_disparities: int = 320  # a wider search runs on images halved until it fits: SGBM's
-    # time grows as H*W*numDisparities (a full 2448x2048 image needs ~544 levels: 20 s each)
+    max_disparities: int = 576  # a wider search runs on images halved until it fits: SGBM's
+    # time grows as H*W*numDisparities. A full 2448x2048 image needs 576 levels (~20 s on 2
+    # cores); halving it (320) took a third of the time but doubled the cane pixels' depth
+    # error (median 1.0 -> 0.6 mm, p90 6.0 -> 2.9 mm at full resolution: issue 13)
 
     def to_dict(self) -> dict:
         return asdict(self)
