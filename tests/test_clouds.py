@@ -21,8 +21,7 @@ from vinedata.validate import validate
 from vinedata.store import DatasetWriter
 from vinedata.testing import NO_MULTIVIEW, NO_MULTIVIEW_ARGS, tiny_scan
 
-EXACT = dict(register=False, voxel_m=0.0, overlap_ratio=None, silhouette_share=None,
-             multiview_average=False, fragment_min_points=0)
+EXACT = dict(register=False, voxel_m=0.0, overlap_ratio=None, **NO_MULTIVIEW)
 
 
 def _write(path, scans):

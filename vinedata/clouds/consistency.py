@@ -28,6 +28,7 @@ truth), so the filter needs nothing a real user lacks; unlabelled images (255) a
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -66,6 +67,66 @@ def _pixels(pts: np.ndarray, pose: np.ndarray, K: np.ndarray, shape: tuple[int, 
     return u, v, z, front & (u >= 0) & (v >= 0) & (u < w) & (v < h)
 
 
+@dataclass
+class Votes:
+    """What the other images say of each point (`multiview_votes`)."""
+
+    hits: np.ndarray  # images that see it on a plant pixel
+    seen: np.ndarray  # images it falls inside (with a class map)
+    violations: np.ndarray  # images that see through it
+    moved: np.ndarray  # the mean of it and its agreeing observations (N, 3)
+    agree: np.ndarray  # images whose depth there agrees with it
+
+
+def multiview_votes(points: np.ndarray, provenance: np.ndarray,
+                    poses: Mapping[str, np.ndarray], cameras: Mapping[str, F.Camera],
+                    class_maps: Mapping[str, Sequence[np.ndarray]] | None = None,
+                    disparities: Mapping[str, Sequence[np.ndarray]] | None = None,
+                    dilate_px: int = 1, tolerance: float = 0.015,
+                    min_depth_m: float = 0.05) -> Votes:
+    """Every point projected once into every other image; the three votes of the module
+    doc from the class maps (silhouette) and the disparities (free space, average)."""
+    pts = np.asarray(points, np.float64)
+    provenance = np.asarray(provenance)
+    n = len(pts)
+    v = Votes(np.zeros(n, np.int32), np.zeros(n, np.int32), np.zeros(n, np.int32), pts.copy(),
+              np.zeros(n, np.int32))
+    pairs = list((class_maps or disparities or {}).keys())
+    for pair in pairs:
+        pi = F.PAIRS.index(pair)
+        K = np.asarray(cameras[pair].K, np.float64)
+        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        fb = float(fx) * float(cameras[pair].baseline_m)
+        for pos in range(len((class_maps or disparities)[pair])):
+            fg = _plant_map(class_maps[pair][pos], dilate_px) if class_maps else None
+            disp = np.asarray(disparities[pair][pos]) if disparities else None
+            if fg is None and disp is None:
+                continue
+            shape = fg.shape if fg is not None else disp.shape
+            pose = np.asarray(poses[pair][pos], np.float64)
+            u, vv, z, inside = _pixels(pts, pose, K, shape, min_depth_m)
+            inside &= ~((provenance[:, 0] == pi) & (provenance[:, 1] == pos))
+            idx = np.flatnonzero(inside)
+            if fg is not None:
+                v.seen[idx] += 1
+                v.hits[idx] += fg[vv[idx], u[idx]]
+            if disp is None:
+                continue
+            dj = disp[vv[idx], u[idx]].astype(np.float64)
+            zi = z[idx]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                # in front of what image j saw there by more than the tolerance; NaN abstains
+                v.violations[idx[fb / zi * (1.0 - tolerance) > dj]] += 1
+                zj = fb / dj
+                ok = np.abs(zj - zi) <= tolerance * zi
+            a, zj = idx[ok], zj[ok]
+            cam = np.c_[(u[a] - cx) * zj / fx, (vv[a] - cy) * zj / fy, zj]
+            v.moved[a] += cam @ pose[:3, :3].T + pose[:3, 3]
+            v.agree[a] += 1
+    v.moved /= (1 + v.agree)[:, None]
+    return v
+
+
 def free_space_votes(points: np.ndarray, provenance: np.ndarray,
                      poses: Mapping[str, np.ndarray], cameras: Mapping[str, F.Camera],
                      disparities: Mapping[str, Sequence[np.ndarray]], tolerance: float = 0.015,
@@ -78,23 +139,8 @@ def free_space_votes(points: np.ndarray, provenance: np.ndarray,
     through (a violation). Invalid (NaN) disparity abstains, as does a point behind the
     surface (occluded there: no evidence).
     """
-    pts = np.asarray(points, np.float64)
-    violations = np.zeros(len(pts), np.int32)
-    for pair, maps in disparities.items():
-        pi = F.PAIRS.index(pair)
-        K = np.asarray(cameras[pair].K, np.float64)
-        fb = float(K[0, 0]) * float(cameras[pair].baseline_m)
-        for pos, disp in enumerate(maps):
-            disp = np.asarray(disp)
-            u, v, z, inside = _pixels(pts, poses[pair][pos], K, disp.shape, min_depth_m)
-            inside &= ~((provenance[:, 0] == pi) & (provenance[:, 1] == pos))
-            idx = np.flatnonzero(inside)
-            seen_d = disp[v[idx], u[idx]]
-            d = fb / z[idx]
-            with np.errstate(invalid="ignore"):
-                ahead = d * (1.0 - tolerance) > seen_d  # NaN compares False: abstains
-            violations[idx[ahead]] += 1
-    return violations
+    return multiview_votes(points, provenance, poses, cameras, None, disparities,
+                           tolerance=tolerance, min_depth_m=min_depth_m).violations
 
 
 def multiview_average(points: np.ndarray, provenance: np.ndarray,
@@ -110,29 +156,9 @@ def multiview_average(points: np.ndarray, provenance: np.ndarray,
     in different directions per camera, so the mean of the agreeing observations is nearer
     the surface than any one of them (the fusion step of multi-view stereo, e.g. COLMAP's).
     """
-    pts = np.asarray(points, np.float64)
-    total = pts.copy()
-    agree = np.zeros(len(pts), np.int32)
-    for pair, maps in disparities.items():
-        pi = F.PAIRS.index(pair)
-        K = np.asarray(cameras[pair].K, np.float64)
-        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-        fb = float(fx) * float(cameras[pair].baseline_m)
-        for pos, disp in enumerate(maps):
-            disp = np.asarray(disp)
-            pose = np.asarray(poses[pair][pos], np.float64)
-            u, v, z, inside = _pixels(pts, pose, K, disp.shape, min_depth_m)
-            inside &= ~((provenance[:, 0] == pi) & (provenance[:, 1] == pos))
-            idx = np.flatnonzero(inside)
-            dj = disp[v[idx], u[idx]].astype(np.float64)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                zj = fb / dj
-                ok = np.abs(zj - z[idx]) <= tolerance * z[idx]
-            idx, zj = idx[ok], zj[ok]
-            cam = np.c_[(u[idx] - cx) * zj / fx, (v[idx] - cy) * zj / fy, zj]
-            total[idx] += cam @ pose[:3, :3].T + pose[:3, 3]
-            agree[idx] += 1
-    return total / (1 + agree)[:, None], agree
+    v = multiview_votes(points, provenance, poses, cameras, None, disparities,
+                        tolerance=tolerance, min_depth_m=min_depth_m)
+    return v.moved, v.agree
 
 
 def silhouette_votes(points: np.ndarray, provenance: np.ndarray,
@@ -144,23 +170,41 @@ def silhouette_votes(points: np.ndarray, provenance: np.ndarray,
     `provenance[:, :2]` = pair index (into `format.PAIRS`) and position of each point's
     image; `poses[pair]` (7, 4, 4) camera-to-world; `class_maps[pair][pos]` (H, W).
     """
-    pts = np.asarray(points, np.float64)
-    n = len(pts)
-    hits = np.zeros(n, np.int32)
-    seen = np.zeros(n, np.int32)
-    for pair, maps in class_maps.items():
-        pi = F.PAIRS.index(pair)
-        K = np.asarray(cameras[pair].K, np.float64)
-        for pos, cls in enumerate(maps):
-            fg = _plant_map(cls, dilate_px)
-            if fg is None:
-                continue
-            u, v, _, inside = _pixels(pts, poses[pair][pos], K, fg.shape, min_depth_m)
-            inside &= ~((provenance[:, 0] == pi) & (provenance[:, 1] == pos))
-            idx = np.flatnonzero(inside)
-            seen[idx] += 1
-            hits[idx] += fg[v[idx], u[idx]]
-    return hits, seen
+    v = multiview_votes(points, provenance, poses, cameras, class_maps, None,
+                        dilate_px=dilate_px, min_depth_m=min_depth_m)
+    return v.hits, v.seen
+
+
+def consistency_filter(points: np.ndarray, classes: np.ndarray, provenance: np.ndarray,
+                       poses: Mapping[str, np.ndarray], cameras: Mapping[str, F.Camera],
+                       class_maps: Mapping[str, Sequence[np.ndarray]],
+                       disparities: Mapping[str, Sequence[np.ndarray]] | None,
+                       share: float | None = 0.9, max_violations: int | None = 0,
+                       average: bool = True, dilate_px: int = 1, tolerance: float = 0.015
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """(keep mask, points) after the silhouette (`share`) and free-space (`max_violations`)
+    checks and the multi-view average, in one projection pass; None switches a check off.
+    Background points and points no other image sees are kept as they are."""
+    classes = np.asarray(classes)
+    plant = (classes != F.BACKGROUND) & (classes != F.UNLABELLED)
+    keep = np.ones(len(points), bool)
+    out = np.array(points, copy=True)
+    if not plant.any() or (share is None and max_violations is None and not average):
+        return keep, out
+    idx = np.flatnonzero(plant)
+    v = multiview_votes(np.asarray(points)[idx], np.asarray(provenance)[idx], poses, cameras,
+                        class_maps if share is not None else None,
+                        disparities if (max_violations is not None or average) else None,
+                        dilate_px, tolerance)
+    ok = np.ones(len(idx), bool)
+    if share is not None:
+        ok &= (v.seen == 0) | (v.hits >= share * v.seen)
+    if max_violations is not None and disparities is not None:
+        ok &= v.violations <= max_violations
+    keep[idx] = ok
+    if average and disparities is not None:
+        out[idx] = v.moved.astype(out.dtype)
+    return keep, out
 
 
 def silhouette_filter(points: np.ndarray, classes: np.ndarray, provenance: np.ndarray,
@@ -173,19 +217,9 @@ def silhouette_filter(points: np.ndarray, classes: np.ndarray, provenance: np.nd
     pixel and (with `disparities` and `max_violations`) that float in front of at most
     `max_violations` images' surfaces; background points and points no other image sees
     are kept."""
-    plant = (np.asarray(classes) != F.BACKGROUND) & (np.asarray(classes) != F.UNLABELLED)
-    keep = np.ones(len(points), bool)
-    if not plant.any():
-        return keep
-    idx = np.flatnonzero(plant)
-    hits, seen = silhouette_votes(np.asarray(points)[idx], np.asarray(provenance)[idx], poses,
-                                  cameras, class_maps, dilate_px)
-    ok = (seen == 0) | (hits >= share * seen)
-    if disparities is not None and max_violations is not None:
-        ok &= free_space_votes(np.asarray(points)[idx], np.asarray(provenance)[idx], poses,
-                               cameras, disparities, tolerance) <= max_violations
-    keep[idx] = ok
-    return keep
+    return consistency_filter(points, classes, provenance, poses, cameras, class_maps,
+                              disparities, share, max_violations, average=False,
+                              dilate_px=dilate_px, tolerance=tolerance)[0]
 
 
 def fragment_filter(points: np.ndarray, classes: np.ndarray, min_points: int,
@@ -216,4 +250,5 @@ def fragment_filter(points: np.ndarray, classes: np.ndarray, min_points: int,
     return keep
 
 
-__all__ = ["fragment_filter", "free_space_votes", "multiview_average", "silhouette_filter", "silhouette_votes"]
+__all__ = ["Votes", "consistency_filter", "fragment_filter", "free_space_votes",
+           "multiview_average", "multiview_votes", "silhouette_filter", "silhouette_votes"]

@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 
 from vinedata import format as F
-from vinedata.clouds.consistency import fragment_filter, multiview_average, silhouette_filter
+from vinedata.clouds.consistency import consistency_filter, fragment_filter
 from vinedata.clouds.dilation import apply_dilation
 from vinedata.clouds.file import KIND, write_scan_cloud
 from vinedata.clouds.params import CloudParams
@@ -195,19 +195,14 @@ def fuse(per_image: dict[str, list[ImagePoints]], poses: dict[str, np.ndarray], 
     dist = np.concatenate(dist) if dist else np.zeros(0)
     n_raw = len(points)
     n_silhouette = n_raw
-    if p.silhouette_share is not None and class_maps is not None and n_raw:
-        keep = silhouette_filter(points, classes, provenance, poses, cameras, class_maps,
-                                 p.silhouette_share, p.silhouette_dilate_px, disparities,
-                                 p.free_space_violations, p.free_space_tolerance)
+    if class_maps is not None and cameras is not None and n_raw:
+        keep, points = consistency_filter(points, classes, provenance, poses, cameras,
+                                          class_maps, disparities, p.silhouette_share,
+                                          p.free_space_violations, p.multiview_average,
+                                          p.silhouette_dilate_px, p.free_space_tolerance)
         points, colors, classes, provenance, dist = (points[keep], colors[keep], classes[keep],
                                                      provenance[keep], dist[keep])
         n_silhouette = len(points)
-    if p.multiview_average and disparities is not None and cameras is not None and len(points):
-        plant = (classes != F.BACKGROUND) & (classes != F.UNLABELLED)
-        moved, _ = multiview_average(points[plant], provenance[plant], poses, cameras,
-                                     disparities, p.free_space_tolerance)
-        points = points.copy()
-        points[plant] = moved.astype(points.dtype)
     if p.overlap_ratio is not None and n_raw:
         keep = overlap_filter(points, dist, p.overlap_ratio, p.overlap_voxel_m)
         points, colors, classes, provenance = points[keep], colors[keep], classes[keep], provenance[keep]
