@@ -51,6 +51,19 @@ def _plant_map(classes: np.ndarray, dilate_px: int) -> np.ndarray | None:
     return fg.astype(bool)
 
 
+def _nearest_disparity(disp: np.ndarray, radius: int) -> np.ndarray:
+    """Largest disparity (nearest surface) within `radius` pixels; NaN where none is valid."""
+    if radius <= 0:
+        return disp
+    import cv2
+
+    filled = np.where(np.isfinite(disp), disp, -1.0).astype(np.float32)
+    k = 2 * int(radius) + 1
+    out = cv2.dilate(filled, np.ones((k, k), np.uint8))
+    out[out < 0] = np.nan
+    return out
+
+
 def _pixels(pts: np.ndarray, pose: np.ndarray, K: np.ndarray, shape: tuple[int, int],
             min_depth_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Columns, rows, camera depth of `pts` in one image, and which land inside its frame."""
@@ -113,10 +126,14 @@ def multiview_votes(points: np.ndarray, provenance: np.ndarray,
             if disp is None:
                 continue
             dj = disp[vv[idx], u[idx]].astype(np.float64)
+            # the nearest surface within `dilate_px` (as the silhouette's dilation): a point
+            # on a thin cane's edge lands beside it in another image by a pixel of pose or
+            # rounding error, and must not count the background behind as seen through it
+            near = _nearest_disparity(disp, dilate_px)[vv[idx], u[idx]]
             zi = z[idx]
             with np.errstate(invalid="ignore", divide="ignore"):
                 # in front of what image j saw there by more than the tolerance; NaN abstains
-                v.violations[idx[fb / zi * (1.0 - tolerance) > dj]] += 1
+                v.violations[idx[fb / zi * (1.0 - tolerance) > near]] += 1
                 zj = fb / dj
                 ok = np.abs(zj - zi) <= tolerance * zi
             a, zj = idx[ok], zj[ok]
