@@ -18,8 +18,9 @@ Rows (what `vine data clouds` is given; everything after it is the same commands
 Columns: GT F1 / precision / recall at 1 cm against the true skeleton, reprojection IoU
 (against the masks the row was given), clusters against true clusters, junction precision
 and recall, median radius error, cane points' median / p95 distance from the true surface
-and their share within 5 mm, pole-distance error (measured - true; NaN where the row uses the
-true one), and the vigor model's mean R² over `--folds` random 70/30 splits.
+and their share within 5 mm, the pole-distance error (median |measured - true|, measured on
+every row), and the vigor model's mean R² over `--folds` random 70/30 splits, its pooled R²
+and RMSE (with few vines only the last two mean anything).
 
 Without --dataset, `vine data synth` renders `--scans` scans of `--preset` (seed
 `--seed`) and `vine train predict` writes their masks, in a temporary folder (or
@@ -123,14 +124,19 @@ def run_row(name: str, spec: dict, dataset: str, masks: str, work: Path, workers
     pe = pole_errors(dataset, str(clouds))
     row["pole_error_median_cm"] = float(np.nanmedian(np.abs(pe)) * 100) if np.isfinite(pe).any() \
         else float("nan")
-    row["vigor_r2"] = float("nan")
+    row["vigor_r2"] = row["vigor_r2_pooled"] = row["vigor_rmse_kg"] = float("nan")
     if folds <= 0:
         return row
     vg = json.loads(vine("vigor", "evaluate", dataset, "--clouds", clouds, "--skeletons", skels,
-                         *(["--masks", masks] if spec["masks"] else []), "--pole", spec["pole"],
+                         *(["--masks", masks, "--source", "predicted"] if spec["masks"] else []),
+                         "--pole", spec["pole"],
                          "--folds", folds, "--json", "--workers", workers))
     src = next(iter(vg["sources"].values()))
-    row["vigor_r2"] = src["models"]["ours"]["r2_mean"]
+    ours = src["models"]["ours"]
+    # with few vines the mean of per-split R² is noise (vine vigor says so); the pooled R²
+    # (each vine's mean test prediction) and the RMSE are what such a set can carry
+    row["vigor_r2"], row["vigor_r2_pooled"], row["vigor_rmse_kg"] = (
+        ours["r2_mean"], ours["r2_pooled"], ours["rmse_mean"])
     return row
 
 
@@ -177,7 +183,8 @@ def main(argv=None) -> int:
             ("junction_precision", "junct P", 2), ("junction_recall", "junct R", 2),
             ("median_radius_error_mm", "radius mm", 2), ("cane_median_mm", "cane med mm", 2),
             ("cane_p95_mm", "cane p95 mm", 1), ("cane_within_5mm", "≤5 mm", 3),
-            ("pole_error_median_cm", "pole err cm", 2), ("vigor_r2", "vigor R²", 3)]
+            ("pole_error_median_cm", "pole err cm", 2), ("vigor_r2", "vigor R²", 3),
+            ("vigor_r2_pooled", "pooled R²", 3), ("vigor_rmse_kg", "RMSE kg", 3)]
     print(f"| inputs ({Path(dataset).name}) | " + " | ".join(c[1] for c in cols) + " |")
     print("| --- " * (len(cols) + 1) + "|")
     for r, v in out["rows"].items():

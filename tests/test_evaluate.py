@@ -18,14 +18,17 @@ FAST = {"laplacian": {"max_points": 1500}, "adtree": {"max_points": 3000}}
 
 @pytest.fixture(scope="module")
 def synth_clouds(tmp_path_factory):
-    """One synthetic scan (preset `test`) and its fused clouds file."""
+    """One synthetic scan (preset `test`) and its fused clouds file, from the true disparity:
+    these tests check the metrics, and at the `test` preset's 204x171 pixels one pixel of
+    estimated disparity is 5 cm of depth (the realistic path is measured in
+    benchmarks/realistic.py at `small` and `full`)."""
     from vinedata.clouds.fusion import build_clouds
     from vinedata.synth import synthesize
 
     d = tmp_path_factory.mktemp("evalsynth")
     ds = synthesize(d / "s.h5", n_scans=1, seed=3, preset="test")
     clouds = d / "c.h5"
-    build_clouds(ds, clouds)
+    build_clouds(ds, clouds, disparity="truth")
     return str(ds), str(clouds)
 
 
