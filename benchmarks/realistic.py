@@ -94,8 +94,8 @@ def pole_errors(dataset: str, clouds: str) -> np.ndarray:
     out = []
     with VineFile(dataset) as vf:
         for sid in cloud_scan_ids(clouds):
-            measured = load_scan_cloud(clouds, sid).info.get("pole", {}).get(F.A_POLE_DISTANCE)
-            out.append((measured if measured is not None else np.nan) - vf.scan(sid).pole_distance_m)
+            measured = load_scan_cloud(clouds, sid).pole.get(F.A_POLE_DISTANCE, np.nan)
+            out.append(measured - vf.scan(sid).pole_distance_m)
     return np.asarray(out, float)
 
 

@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from vinedata import format as F
-from vinedata.clouds.consistency import silhouette_filter, silhouette_votes
+from vinedata.clouds.consistency import consistency_filter, silhouette_votes
+
+
+def silhouette_filter(pts, classes, prov, poses, cams, maps, share=0.9):
+    """The silhouette check alone, through the one filter `vine data clouds` runs."""
+    return consistency_filter(pts, classes, prov, poses, cams, maps, None, share, None,
+                              average=False)[0]
 
 W, H, FX = 200, 100, 100.0
 K = np.array([[FX, 0, W / 2], [0, FX, H / 2], [0, 0, 1]], float)

@@ -18,9 +18,10 @@ point falls on background. So:
                        images that agree with it (stereo noise averaged across views)
     fragment_filter    drop small isolated pieces of plant points (what the checks above
                        leave of a cane piece placed wholesale at a wrong depth)
-    silhouette_filter  keep points of the plant classes with hits >= share * seen and at
-                       most `max_violations` violations (points no other image sees, and
-                       background points, are kept)
+    consistency_filter the three in one projection pass: keep plant points with hits >=
+                       share * seen and at most `max_violations` violations (points no
+                       other image sees, and background points, are kept), move them to
+                       their multi-view mean
 
 The class maps are the same the points' classes come from (predicted masks, labels or
 truth), so the filter needs nothing a real user lacks; unlabelled images (255) abstain.
@@ -36,13 +37,18 @@ import numpy as np
 from vinedata import format as F
 
 
+def plant_mask(classes: np.ndarray) -> np.ndarray:
+    """The points (or pixels) the checks judge: any class but background and unlabelled."""
+    classes = np.asarray(classes)
+    return (classes != F.BACKGROUND) & (classes != F.UNLABELLED)
+
+
 def _plant_map(classes: np.ndarray, dilate_px: int) -> np.ndarray | None:
     """Non-background pixels of one class map, dilated; None for an unlabelled image."""
     classes = np.asarray(classes)
-    known = classes != F.UNLABELLED
-    if not known.any():
+    if not (classes != F.UNLABELLED).any():
         return None
-    fg = (known & (classes != F.BACKGROUND)).astype(np.uint8)
+    fg = plant_mask(classes).astype(np.uint8)
     if dilate_px > 0:
         import cv2
 
@@ -202,8 +208,7 @@ def consistency_filter(points: np.ndarray, classes: np.ndarray, provenance: np.n
     """(keep mask, points) after the silhouette (`share`) and free-space (`max_violations`)
     checks and the multi-view average, in one projection pass; None switches a check off.
     Background points and points no other image sees are kept as they are."""
-    classes = np.asarray(classes)
-    plant = (classes != F.BACKGROUND) & (classes != F.UNLABELLED)
+    plant = plant_mask(classes)
     keep = np.ones(len(points), bool)
     out = np.array(points, copy=True)
     if not plant.any() or (share is None and max_violations is None and not average):
@@ -224,21 +229,6 @@ def consistency_filter(points: np.ndarray, classes: np.ndarray, provenance: np.n
     return keep, out
 
 
-def silhouette_filter(points: np.ndarray, classes: np.ndarray, provenance: np.ndarray,
-                      poses: Mapping[str, np.ndarray], cameras: Mapping[str, F.Camera],
-                      class_maps: Mapping[str, Sequence[np.ndarray]], share: float = 0.75,
-                      dilate_px: int = 1,
-                      disparities: Mapping[str, Sequence[np.ndarray]] | None = None,
-                      max_violations: int | None = None, tolerance: float = 0.015) -> np.ndarray:
-    """Keep mask: plant-class points that at least `share` of the other images see on a plant
-    pixel and (with `disparities` and `max_violations`) that float in front of at most
-    `max_violations` images' surfaces; background points and points no other image sees
-    are kept."""
-    return consistency_filter(points, classes, provenance, poses, cameras, class_maps,
-                              disparities, share, max_violations, average=False,
-                              dilate_px=dilate_px, tolerance=tolerance)[0]
-
-
 def fragment_filter(points: np.ndarray, classes: np.ndarray, min_points: int,
                     cell_m: float = 0.01) -> np.ndarray:
     """Keep mask without the plant fragments: connected pieces (occupied `cell_m` cells,
@@ -250,8 +240,7 @@ def fragment_filter(points: np.ndarray, classes: np.ndarray, min_points: int,
     """
     from scipy import ndimage
 
-    classes = np.asarray(classes)
-    plant = (classes != F.BACKGROUND) & (classes != F.UNLABELLED)
+    plant = plant_mask(classes)
     keep = np.ones(len(points), bool)
     if min_points <= 1 or not plant.any():
         return keep
@@ -268,4 +257,4 @@ def fragment_filter(points: np.ndarray, classes: np.ndarray, min_points: int,
 
 
 __all__ = ["Votes", "consistency_filter", "fragment_filter", "free_space_votes",
-           "multiview_average", "multiview_votes", "silhouette_filter", "silhouette_votes"]
+           "multiview_average", "multiview_votes", "plant_mask", "silhouette_votes"]

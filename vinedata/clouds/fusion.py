@@ -8,9 +8,9 @@ The steps, in the paper's order, each one function:
                        cane class, when asked, in `vinedata.clouds.dilation`)
     register_scan      initial poses refined by ICP, horizontally then vertically
                        (`vinedata.clouds.registration`)
-    silhouette_filter  drop plant points that the other images see on background: block
-                       matching's smeared cane pixels (`vinedata.clouds.consistency`)
-    multiview_average  plant points moved to the mean of the other images' agreeing views
+    consistency_filter drop plant points the other images see on background or see through
+                       (block matching's smeared cane pixels), and move the rest to the mean
+                       of the other images' agreeing views (`vinedata.clouds.consistency`)
     overlap_filter     where several cameras see a region, drop the points of cameras
                        significantly farther away than the nearest one
     voxel_downsample   one point per voxel and class
@@ -41,6 +41,12 @@ from vinedata.errors import VineError
 from vinedata.geometry import voxel_keys
 from vinedata.parallel import check_stop, check_workers, map_jobs
 from vinedata.scans import select_scans
+
+
+def class_counts(classes: np.ndarray) -> dict[str, int]:
+    """Class name -> number of points, for the build report."""
+    return {F.CLASSES[c] if c < len(F.CLASSES) else "unknown": int(n)
+            for c, n in zip(*np.unique(classes, return_counts=True))}
 
 
 # --- voxels -------------------------------------------------------------------------------
@@ -164,8 +170,7 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
         out["classes"] = out["classes"].copy()
         out["classes"][hit] = F.POST
         pole["relabelled_points"] = int(hit.sum())
-        out["info"]["class_counts"] = {F.CLASSES[c] if c < len(F.CLASSES) else "unknown": int(n)
-                                       for c, n in zip(*np.unique(out["classes"], return_counts=True))}
+        out["info"]["class_counts"] = class_counts(out["classes"])
     out["info"]["pole"] = pole
     out["info"]["seconds"] = {"points": round(t1 - t0, 3), "registration": round(t2 - t1, 3),
                               "fusion": round(time.perf_counter() - t2, 3)}
@@ -217,8 +222,7 @@ def fuse(per_image: dict[str, list[ImagePoints]], poses: dict[str, np.ndarray], 
     info = {"n_image_points": int(n_raw), "n_after_silhouette": int(n_silhouette),
             "n_after_overlap": int(n_filtered),
             "n_points": int(len(points)),
-            "class_counts": {F.CLASSES[c] if c < len(F.CLASSES) else "unknown": int(n)
-                             for c, n in zip(*np.unique(classes, return_counts=True))},
+            "class_counts": class_counts(classes),
             "registration": report or {}}
     return {"points": points.astype(np.float32), "classes": classes.astype(np.uint8),
             "colors": colors.astype(np.uint8), "provenance": provenance.astype(np.int32),

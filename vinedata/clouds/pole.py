@@ -121,24 +121,29 @@ def fit_circle(xy: np.ndarray, iterations: int = 3) -> tuple[np.ndarray, float]:
     return centre, radius
 
 
-def post_axis(post: np.ndarray) -> dict:
-    """Axis point (3,), unit direction (3,) (pointing up the post's principal axis), radius
-    and which centre was used, of one post's surface points."""
+Z_UP = np.array([0.0, 0.0, 1.0])  # the world's vertical (`vinedata.format`)
+
+
+def post_axis(post: np.ndarray) -> np.ndarray:
+    """Unit direction of a post's principal axis (PCA), pointing up."""
+    p = np.asarray(post, np.float64)
+    _, _, vt = np.linalg.svd(p - p.mean(0), full_matrices=False)
+    axis = vt[0] / np.linalg.norm(vt[0])
+    return axis if axis[2] >= 0 else -axis
+
+
+def circle_centre(post: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, float, str]:
+    """Axis point, radius and how, from a circle fit of the points projected across `axis`
+    (the centroid where the circle is not a post's): the `centre="circle"` variant."""
     p = np.asarray(post, np.float64)
     mean = p.mean(0)
-    _, _, vt = np.linalg.svd(p - mean, full_matrices=False)
-    axis = vt[0] / np.linalg.norm(vt[0])
-    # an orthonormal frame across the axis
     e1 = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(axis, e1)
-    xy = np.c_[(p - mean) @ e1, (p - mean) @ e2]
-    centre, radius = fit_circle(xy)
+    centre, radius = fit_circle(np.c_[(p - mean) @ e1, (p - mean) @ e2])
     if RADIUS_RANGE_M[0] <= radius <= RADIUS_RANGE_M[1]:
-        point, how = mean + centre[0] * e1 + centre[1] * e2, "circle fit"
-    else:
-        point, how = mean, "centroid (circle fit failed)"
-    return {"point": point, "direction": axis, "radius_m": radius, "centre": how}
+        return mean + centre[0] * e1 + centre[1] * e2, radius, "circle fit"
+    return mean, radius, "centroid (circle fit failed)"
 
 
 def silhouette_centre(post: np.ndarray, along: np.ndarray, across: np.ndarray
@@ -179,11 +184,10 @@ def pole_distance(points: np.ndarray, classes: np.ndarray, poses: Mapping[str, n
     source = "post points"
     if len(post) >= MIN_POST_POINTS:
         post = post[central_post(post, mid, rail_dir)]
-    axis_points = post
     if len(post) < MIN_POST_POINTS:
         wood = points[(classes == F.POST) | (classes == F.CORDON)]
         band, _ = tallest_column(wood, mid, rail_dir)
-        column, axis_points = wood[band], None
+        column = wood[band]
         if len(column) < MIN_POST_POINTS:
             return {**record, "n_post_points": int(len(post)),
                     "reason": f"{len(post)} post points and no vertical column of post or "
@@ -192,25 +196,23 @@ def pole_distance(points: np.ndarray, classes: np.ndarray, poses: Mapping[str, n
         post, source = column, (f"{COLUMN_TOP_M[0]:g}-{COLUMN_TOP_M[1]:g} m below the top of "
                                 f"the tallest post/cordon column (only {len(post)} post points)")
     # a short band has no principal axis of its own, and the column around it holds the
-    # trunk too: the fallback takes the world's vertical (z up, `vinedata.format`)
-    ax = post_axis(post) if axis_points is post else {**post_axis(post),
-                                                       "direction": np.array([0.0, 0.0, 1.0])}
-    up = ax["direction"]
+    # trunk too: the fallback takes the world's vertical
+    up = post_axis(post) if source == "post points" else Z_UP
     # "horizontal" is across the post, the one vertical a cloud surely has
     along = rail - (rail @ up) * up
     along /= np.linalg.norm(along) + 1e-12
     across = np.cross(up, along)
     if (post.mean(0) - mid) @ across < 0:
         across = -across  # from the robot towards the post
-    point = ax["point"]
-    if centre == "silhouette":
-        point, radius = silhouette_centre(post, along, across)
-        ax = {**ax, "radius_m": radius, "centre": "silhouette width and front depth"}
+    if centre == "circle":
+        point, radius, how = circle_centre(post, up)
+    else:
+        (point, radius), how = silhouette_centre(post, along, across), "silhouette width and front depth"
     dist = np.abs((point - centres) @ across)
     return {**record, F.A_POLE_DISTANCE: float(dist.mean()), "n_post_points": int(len(post)),
             "source": source, "pair": pair, "axis_point": np.asarray(point).round(5).tolist(),
-            "axis_direction": up.round(5).tolist(), "post_radius_m": round(ax["radius_m"], 5),
-            "centre": ax["centre"]}
+            "axis_direction": up.round(5).tolist(), "post_radius_m": round(radius, 5),
+            "centre": how}
 
 
 def post_cylinder(points: np.ndarray, record: dict, margin_m: float = 0.01) -> np.ndarray:
@@ -225,5 +227,6 @@ def post_cylinder(points: np.ndarray, record: dict, margin_m: float = 0.01) -> n
     return radial <= float(record["post_radius_m"]) + margin_m
 
 
-__all__ = ["MIN_POST_POINTS", "post_cylinder", "carriage_centres", "central_post", "fit_circle", "pole_distance",
-           "post_axis", "tallest_column"]
+__all__ = ["MIN_POST_POINTS", "Z_UP", "carriage_centres", "central_post", "circle_centre",
+           "fit_circle", "pole_distance", "post_axis", "post_cylinder", "silhouette_centre",
+           "tallest_column"]
