@@ -21,7 +21,7 @@ VIEWS = (("front (x–z)", 0, 2), ("top (x–y)", 0, 1))
 
 # methods of `skeleton.methods`, the truth, and the vigor models of Table I and Fig. 8
 METHOD_COLOURS = {
-    "graph": "#1b9e77", "graph-nocycles": "#66c2a5", "laplacian": "#d95f02",
+    "graph": "#1b9e77", "graph-paper": "#b3de69", "graph-nocycles": "#66c2a5", "laplacian": "#d95f02",
     "adtree": "#7570b3", "truth": "#555555",
     "ours": "#1b9e77", "cane pixel count (Millan 2019)": "#e7298a",
     "cane surface area (Kicherer 2017)": "#e6ab02", "ceiling: true features": "#555555",

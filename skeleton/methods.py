@@ -9,10 +9,18 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+# the graph method as the paper describes it
+PAPER: dict[str, Any] = {"neighbour_radius_m": 0.025, "fit": "line", "prior_factor": 1.0,
+                         "axis_radius_m": 0.0, "prune_redundant": False, "debias": False,
+                         "smooth_iterations": 0}
+
 # name -> ("module:class", parameters the name fixes)
 METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "graph": ("skeleton.graph:GraphSkeletonizer", {}),  # the paper's graph-and-refine (§IV-C)
     "graph-nocycles": ("skeleton.graph:GraphSkeletonizer", {"close_cycles": False}),
+    # the paper's own choices (§IV-C): r_s 25 mm, point-to-line fit, γ_p = k, none of our
+    # refinements; every change of ours is scored against it (docs/skeleton.md)
+    "graph-paper": ("skeleton.graph:GraphSkeletonizer", PAPER),
     "laplacian": ("skeleton.baselines.laplacian:LaplacianSkeletonizer", {}),  # Cao et al. 2010
     "adtree": ("skeleton.baselines.adtree:AdTreeSkeletonizer", {}),  # Du et al. 2019, re-implemented
 }

@@ -66,6 +66,24 @@ def sample_visible(sk: Skeleton, density_per_m2: float = 2.0e5, noise_m: float =
     return _outside_thicker(pts, sid, sk)
 
 
+def cut_gaps(points: np.ndarray, fraction: float = 0.05, length_m=(0.02, 0.06), seed: int = 0
+             ) -> np.ndarray:
+    """The cloud with gaps, as occlusion and stereo dropouts leave them: balls of diameter
+    drawn from `length_m` around random cloud points are emptied until `fraction` of the
+    points is gone."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points)
+    if fraction <= 0 or len(pts) == 0:
+        return pts
+    rng = np.random.default_rng(seed)
+    tree = cKDTree(pts)
+    keep = np.ones(len(pts), bool)
+    while (~keep).mean() < fraction:
+        keep[tree.query_ball_point(pts[rng.integers(len(pts))], rng.uniform(*length_m) / 2)] = False
+    return pts[keep]
+
+
 def _outside_thicker(pts, sid, sk: Skeleton) -> np.ndarray:
     from scipy.spatial import cKDTree
 

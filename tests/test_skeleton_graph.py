@@ -174,6 +174,93 @@ def test_estimate_radii_balances_prior_smoothing_and_points():
     assert np.allclose(r, 0.06)  # clamped to the physical range
 
 
+def test_axis_nodes_moves_a_trunks_half_shell_onto_its_axis_under_noise():
+    # a 22 mm trunk seen from one side under 3 mm noise: its voxels lie on the surface
+    trunk = join(polyline(line([0, 0, 0.3], [0, 0, 1.0], 11), 0.022))
+    pts = sample_visible(trunk, seed=0, noise_m=0.003).astype(float)
+    nodes, counts = paper.voxel_downsample(pts, 0.015)
+    moved, ok = refine.axis_nodes(nodes, counts, 0.015)
+    before, after = np.hypot(nodes[:, 0], nodes[:, 1]), np.hypot(moved[:, 0], moved[:, 1])
+    assert np.median(before) > 0.018  # on the shell
+    assert ok.mean() > 0.8 and np.median(after[ok]) < 0.004  # on the axis
+    assert np.allclose(moved[:, 2], nodes[:, 2], atol=0.006)  # each stays at its height
+    assert np.array_equal(moved[~ok], nodes[~ok])
+
+
+def test_axis_nodes_leaves_canes_side_by_side_and_fanning_out_alone():
+    # a thin cane, two canes 3 cm apart (two dots on a circle), and a flat fan of canes
+    thin = polyline(line([0, 0, 1.0], [0.6, 0, 1.0]), 0.004)
+    pair = (polyline(line([0, 0.5, 1.0], [0.6, 0.5, 1.0]), 0.004),
+            polyline(line([0, 0.53, 1.0], [0.6, 0.53, 1.0]), 0.004))
+    fan = [polyline(np.outer(np.linspace(0, 0.4, 21), [np.sin(a), 0, np.cos(a)]) + [2, 0, 1], 0.004)
+           for a in np.linspace(-0.5, 0.5, 6)]
+    pts = sample_visible(join(thin, *pair, *fan), seed=3, noise_m=0.001).astype(float)
+    nodes, counts = paper.voxel_downsample(pts, 0.015)
+    moved, ok = refine.axis_nodes(nodes, counts, 0.015)
+    assert ok.mean() < 0.03
+    assert np.abs(moved - nodes).max(axis=1)[~ok].max() == 0
+
+
+def test_axis_nodes_makes_a_noisy_trunk_one_chain_on_its_axis():
+    trunk = join(polyline(line([0, 0, 0.3], [0, 0, 1.0], 11), 0.022))
+    pts = sample_visible(trunk, seed=0, noise_m=0.003)
+    on, off = GraphSkeletonizer().run(pts), GraphSkeletonizer(axis_radius_m=0).run(pts)
+    axis_err = lambda sk: np.median(np.hypot(*sk.nodes[:, :2].T))
+    assert axis_err(on) < 0.004 < 0.008 < axis_err(off)
+    # off: parallel paths along the shell, 2.6x the trunk; on: the trunk and a few short spurs
+    assert on.length_m < 1.0 < 1.5 < off.length_m
+    assert (degrees(on) >= 3).sum() < (degrees(off) >= 3).sum() / 2
+    assert abs(np.median(on.radius) - 0.022) < 0.003
+
+
+def test_noise_variance_and_debiased_radii_on_known_noise():
+    # points around a 4.5 mm cane axis with 3 mm isotropic noise in the cross-section
+    rng = np.random.default_rng(0)
+    n, r, sigma = 4000, 0.0045, 0.003
+    th = rng.uniform(0, 2 * np.pi, n)
+    xy = r * np.c_[np.cos(th), np.sin(th)] + rng.normal(0, sigma, (n, 2))
+    d = np.hypot(*xy.T)
+    seg = np.repeat(np.arange(40), n // 40)
+    mean_d = np.bincount(seg, d) / np.bincount(seg)
+    assert mean_d.mean() > r + 0.0007  # the bias: ~√(r² + σ²)
+    # thick segments (2 cm) under the same noise give σ itself
+    thick_d = 0.02 + rng.normal(0, sigma, n)
+    v = fit.noise_variance(np.r_[d, thick_d], np.r_[seg, seg + 40], 80,
+                           radius=np.r_[mean_d, np.full(40, 0.02)])
+    assert abs(np.sqrt(v) - sigma) < 0.0003
+    assert abs(np.median(fit.debias_radii(mean_d, v)) - r) < 0.0004
+    assert np.array_equal(fit.debias_radii(mean_d, 0.0), mean_d)
+    assert (fit.debias_radii(np.array([0.001]), 1.0) >= 0.0005).all()  # never below r/2
+
+
+def test_cut_gaps_removes_the_asked_share_in_balls():
+    from skeleton.tubes import cut_gaps
+
+    truth = join(polyline(line([0, 0, 1.0], [1.0, 0, 1.0]), 0.005))
+    pts = sample_visible(truth, seed=0)
+    cut = cut_gaps(pts, 0.05, seed=1)
+    assert 0.05 <= 1 - len(cut) / len(pts) < 0.12
+    assert len(cut_gaps(pts, 0.0)) == len(pts)
+    # what is gone is gone in runs along the cane, not scattered
+    xs = np.sort(cut[:, 0])
+    assert np.diff(xs).max() > 0.015
+
+
+def test_graph_paper_is_the_papers_choices_and_ours_beats_it():
+    from skeleton.methods import PAPER, get_method, method_name
+
+    p = get_method("graph-paper")
+    assert isinstance(p, GraphSkeletonizer)
+    assert p.fit == "line" and p.neighbour_radius_m == 0.025 and p.prior_factor == 1.0
+    assert not p.prune_redundant and p.axis_radius_m == 0 and not p.debias
+    assert method_name("graph", dict(PAPER)) == "graph-paper"
+    truth = vine_skeleton(1)
+    pts = sample_visible(truth, seed=1, noise_m=0.001)
+    seen = observed(truth, pts)
+    ours, theirs = compare(get_method("graph").run(pts), seen), compare(p.run(pts), seen)
+    assert ours["f1"] > 0.95 and theirs["f1"] < ours["f1"] - 0.1
+
+
 def test_tree_distance_is_the_path_length_through_the_tree():
     # a Y: 0-1-2 stem (1 cm steps), 2-3 and 2-4 arms of 2 cm and 3 cm; a separate tree 5-6
     nodes = np.array([[0, 0, 0], [0.01, 0, 0], [0.02, 0, 0], [0.04, 0, 0], [0.02, 0.03, 0],
@@ -258,7 +345,7 @@ def test_run_times_every_step_of_the_pipeline():
     truth = join(polyline(line([0, 0, 1.0], [0.5, 0, 1.0]), 0.005))
     t = {}
     GraphSkeletonizer().run(sample_visible(truth, seed=1), timings=t)
-    assert {"voxel_downsample", "radius_graph", "spanning_forest", "close_cycles", "remove_barbs",
+    assert {"voxel_downsample", "axis_nodes", "radius_graph", "spanning_forest", "close_cycles", "remove_barbs",
             "topology", "assign_points", "fit_lines", "estimate_radii"} <= set(t)
 
 
@@ -274,14 +361,15 @@ def test_parameters_round_trip_and_are_what_the_skeleton_records():
     assert p.set_params(voxel_m=0.02) is p and p.voxel_m == 0.02
     truth = join(polyline(line([0, 0, 1.0], [0.5, 0, 1.0]), 0.005))
     sk = GraphSkeletonizer().run(sample_visible(truth, seed=1))
-    # the keys, values and order every skeleton file has recorded since the first release
+    # the keys, values and order a skeleton file records (axis_radius_m and debias came with
+    # the thick-wood and noise steps; files written before them lack those two keys)
     assert list(sk.params.items()) == [
         ("method", "graph"), ("voxel_m", 0.015), ("neighbour_radius_m", 0.035),
         ("barb_length_m", 0.03), ("loop_length_m", 0.22), ("segment_m", 0.06),
         ("min_cluster_points", 8), ("min_cluster_m", 0.04), ("close_cycles", True),
-        ("smooth_iterations", 0), ("prune_redundant", True), ("fit", "joint"),
+        ("axis_radius_m", 0.05), ("smooth_iterations", 0), ("prune_redundant", True), ("fit", "joint"),
         ("radius_prior_m", 0.005), ("prior_factor", 0.05), ("smooth_factor", 0.1),
-        ("radius_min_m", 0.001), ("radius_max_m", 0.06), ("assign_m", 0.03),
+        ("debias", True), ("radius_min_m", 0.001), ("radius_max_m", 0.06), ("assign_m", 0.03),
         ("fit_points_per_segment", 48), ("fit_iterations", 5), ("huber_m", 0.002), ("seed", 0)]
 
 

@@ -177,7 +177,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     evaldir = out / "figures" / "evaluate"
     sec, ev = run("5. Skeleton evaluation", ["skeleton", "evaluate", data, clouds, *mask_args,
                                              "--skeletons", skels,
-                                             "--methods", "graph,graph-nocycles,laplacian,adtree",
+                                             "--methods", "graph,graph-paper,graph-nocycles,laplacian,adtree",
                                              "--json", "--out", evaldir, "--overwrite"],
                   parse_json=True)
     cols = {"iou": "reprojection IoU", "clusters": "clusters", "true_clusters": "true clusters",

@@ -16,9 +16,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("clouds", help="clouds file (.h5) from `vine data clouds`")
     p.add_argument("--masks", default=None,
                    help="predicted masks file (.h5) to compare with instead of the true labels")
-    p.add_argument("--methods", default="graph,graph-nocycles,laplacian,adtree",
-                   help="comma-separated: graph, graph-nocycles, laplacian, adtree, truth "
-                        "(default: the first four)")
+    p.add_argument("--methods", default="graph,graph-paper,graph-nocycles,laplacian,adtree",
+                   help="comma-separated: graph, graph-paper, graph-nocycles, laplacian, adtree, truth "
+                        "(default: all but truth)")
     add_scans(p)
     add_workers(p)
     p.add_argument("--out", default=None,

@@ -6,8 +6,9 @@ reprojection IoU (`skeleton.evaluate.reproject`), and, where the dataset holds a
 score it against the truth (`skeleton.evaluate.truth`). Results are one row per scan and
 method, means per method, a Fig. 7-style figure and Fig. 6-style overlay pictures.
 
-Method names: the registry's (`skeleton.methods`: `graph`, `graph-nocycles` — the graph
-method without MST cycle closure —, `laplacian`, `adtree`) and `truth` (the dataset's true skeleton rendered
+Method names: the registry's (`skeleton.methods`: `graph`, `graph-paper` — the graph method
+with the paper's own choices —, `graph-nocycles` — without MST cycle closure —,
+`laplacian`, `adtree`) and `truth` (the dataset's true skeleton rendered
 the same way: the ceiling the masks allow).
 """
 
@@ -37,7 +38,7 @@ from skeleton.evaluate.reproject import DEFAULT_MASK_CLASSES, overlay, render_sk
 __all__ = ["parse_methods", "evaluate", "summarize", "format_table", "plot_comparison", "Evaluation"]
 
 TRUTH = "truth"
-DEFAULT_METHODS = ("graph", "graph-nocycles", "laplacian", "adtree")
+DEFAULT_METHODS = ("graph", "graph-paper", "graph-nocycles", "laplacian", "adtree")
 
 
 def parse_methods(text: str | Sequence[str]) -> list[str]:

@@ -1,6 +1,6 @@
 """The paper's graph-and-refine skeletonizer (§IV-C): `GraphSkeletonizer().run(points)`.
 
-    clean_points ─ voxel_downsample ─ radius_graph ─ spanning_forest ─ close_cycles
+    clean_points ─ voxel_downsample ─ [axis_nodes] ─ radius_graph ─ spanning_forest ─ close_cycles
     ─ detect_loops ─ remove_barbs ─ topology ─ split_segments ─ assign_points
     ─ fit_lines ─ [redundant_edges: prune, refit] ─ assign_points ─ fit_lines
     ─ estimate_radii ─> Skeleton
@@ -21,12 +21,12 @@ import numpy as np
 from vinedata.errors import VineError
 from vinedata.geometry import clean_points
 
-from skeleton.graph.fit import (assign_points, estimate_radii, fit_lines, fit_subset, mean_radii,
-                                point_distances, split_segments)
+from skeleton.graph.fit import (assign_points, debias_radii, estimate_radii, fit_lines, fit_subset, mean_radii,
+                                noise_variance, point_distances, split_segments)
 from skeleton.graph.paper import (close_cycles, closed_forest, detect_loops, radius_graph, remove_barbs,
                                   spanning_forest, topology, voxel_downsample)
-from skeleton.graph.refine import (cluster_keep, drop_edges, drop_short_clusters, redundant_edges,
-                                   smooth_nodes)
+from skeleton.graph.refine import (axis_nodes, cluster_keep, drop_edges, drop_short_clusters,
+                                   redundant_edges, smooth_nodes)
 from skeleton.graph.sparse import compact
 from skeleton.model import Skeleton
 from skeleton.skeletonizer import Skeletonizer
@@ -48,6 +48,10 @@ class GraphSkeletonizer(Skeletonizer):
     min_cluster_points, min_cluster_m : smaller clusters (cloud points, extent; skeleton
         length at the end) are dropped (8 points, 40 mm).
     close_cycles : close the loops the MST broke (False: the graph-nocycles variant).
+    axis_radius_m : neighbourhood of `refine.axis_nodes`, which moves the voxel nodes of
+        thick wood's visible half-shell onto its axis before the graph is built (50 mm; 0:
+        off). Under 3 mm of noise it lifts F1 from 0.75 to 0.93 on `skeleton.tubes` vines
+        (docs/skeleton.md).
     smooth_iterations : sheet smoothing (`refine.smooth_nodes`; 0, off: it costs cane recall).
     prune_redundant : drop topological edges that run inside a thicker branch's fitted tube.
     fit : "joint" (axis and radius, (d − r)²) or "line" (point-to-line only; on half-shell
@@ -56,6 +60,9 @@ class GraphSkeletonizer(Skeletonizer):
         γ_s = smooth_factor·k). The paper's γ_p = k halves the gap between a cordon's
         radius and the 5 mm prior (median radius error 0.8 mm on synthetic vines); 0.05·k
         keeps the prior for segments with few points and gives 0.4 mm.
+    debias : take the noise's bias out of the radii (`fit.debias_radii`, with the noise
+        variance `fit.noise_variance` measured on the cloud itself): under 3 mm noise a
+        4.5 mm cane's points lie 5.4 mm from its axis on average.
     radius_min_m, radius_max_m : physical radius range (1 mm, 60 mm).
     assign_m : points farther than this from every segment are not fitted (30 mm).
     fit_points_per_segment : the line and radius fits use a random subset of the cloud of
@@ -74,9 +81,9 @@ class GraphSkeletonizer(Skeletonizer):
                  barb_length_m: float = 0.03, loop_length_m: float = 0.22,
                  segment_m: float = 0.06, min_cluster_points: int = 8,
                  min_cluster_m: float = 0.04, close_cycles: bool = True,
-                 smooth_iterations: int = 0, prune_redundant: bool = True, fit: str = "joint",
+                 axis_radius_m: float = 0.05, smooth_iterations: int = 0, prune_redundant: bool = True, fit: str = "joint",
                  radius_prior_m: float = 0.005, prior_factor: float = 0.05,
-                 smooth_factor: float = 0.1, radius_min_m: float = 0.001,
+                 smooth_factor: float = 0.1, debias: bool = True, radius_min_m: float = 0.001,
                  radius_max_m: float = 0.06, assign_m: float = 0.03,
                  fit_points_per_segment: int = 48, fit_iterations: int = 5,
                  huber_m: float = 0.002, seed: int = 0):
@@ -88,12 +95,14 @@ class GraphSkeletonizer(Skeletonizer):
         self.min_cluster_points = min_cluster_points
         self.min_cluster_m = min_cluster_m
         self.close_cycles = close_cycles
+        self.axis_radius_m = axis_radius_m
         self.smooth_iterations = smooth_iterations
         self.prune_redundant = prune_redundant
         self.fit = fit
         self.radius_prior_m = radius_prior_m
         self.prior_factor = prior_factor
         self.smooth_factor = smooth_factor
+        self.debias = debias
         self.radius_min_m = radius_min_m
         self.radius_max_m = radius_max_m
         self.assign_m = assign_m
@@ -106,6 +115,8 @@ class GraphSkeletonizer(Skeletonizer):
         """Raise VineError on the first parameter outside its range."""
         if self.fit not in ("joint", "line"):
             raise VineError(f"fit must be 'joint' or 'line', got {self.fit!r}")
+        if not (isinstance(self.axis_radius_m, (int, float)) and self.axis_radius_m >= 0):
+            raise VineError(f"axis_radius_m must be 0 (off) or a positive number, got {self.axis_radius_m!r}")
         super().check_params()
 
     def run(self, points, timings: dict | None = None) -> Skeleton:
@@ -140,6 +151,9 @@ def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Sk
     with timer("voxel_downsample"):
         pts = clean_points(points)
         nodes, counts = voxel_downsample(pts, p.voxel_m)
+    with timer("axis_nodes"):
+        if p.axis_radius_m > 0:
+            nodes, _ = axis_nodes(nodes, counts, p.voxel_m, p.axis_radius_m)
     # §IV-C1: locally connected graph, MST per cluster, closing the cycles it broke
     with timer("radius_graph"):
         graph = radius_graph(nodes, p.neighbour_radius_m)
@@ -179,9 +193,11 @@ def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Sk
                                  radius_range_m=(p.radius_min_m, p.radius_max_m),
                                  max_per_segment=p.fit_points_per_segment)
     with timer("estimate_radii"):
-        radius = estimate_radii(point_distances(fit_pts, seg, endpoints, segments), seg, segments,
-                                len(endpoints), p.radius_prior_m, p.prior_factor, p.smooth_factor,
-                                (p.radius_min_m, p.radius_max_m))
+        dist = point_distances(fit_pts, seg, endpoints, segments)
+        radius = estimate_radii(dist, seg, segments, len(endpoints), p.radius_prior_m,
+                                p.prior_factor, p.smooth_factor, (p.radius_min_m, p.radius_max_m))
+        if p.debias:
+            radius = debias_radii(radius, noise_variance(dist, seg, len(segments), radius), p.radius_min_m)
     with timer("drop_short_clusters"):
         endpoints, segments = compact(endpoints, segments)
         sk = drop_short_clusters(Skeleton.from_graph(endpoints, segments, radius, params),

@@ -1,6 +1,6 @@
 """Get lines along topology and radius estimation (§IV-C2, last step, and §IV-C3).
 
-    split_segments ─ assign_points ─ fit_lines ─ estimate_radii
+    split_segments ─ assign_points ─ fit_lines ─ estimate_radii ─ [debias_radii]
 
 Each topological edge becomes segments of about 6 cm whose endpoints (shared at junctions)
 are fitted to the cloud jointly; the radii of all segments then come from one linear
@@ -258,3 +258,55 @@ def estimate_radii(dist: np.ndarray, seg: np.ndarray, segments: np.ndarray, n_en
     b = np.bincount(s, weights=w * dist[m], minlength=S) + gp * prior_m
     r = spsolve(A.tocsc(), b)
     return np.clip(np.atleast_1d(r), *radius_range_m)
+
+
+def noise_variance(dist: np.ndarray, seg: np.ndarray, n_segments: int,
+                   radius: np.ndarray | None = None, min_points: int = 10,
+                   thick_ratio: float = 2.5, min_thick: int = 5) -> float:
+    """The cloud's noise variance across the wood surface (m²): robust spread of point
+    distances about their segment's median, the median over segments of `min_points`+.
+
+    Per segment the MAD of the distances (×1.4826: σ for Gaussian noise); segments with
+    fewer points give no estimate. On a cane not much thicker than the noise the distances
+    fold at the axis and spread less than the noise does, so with `radius` given, and at
+    least `min_thick` segments `thick_ratio` × the first estimate's σ thick, those alone
+    give the estimate. 0 when no segment has enough points.
+    """
+    m = seg >= 0
+    s, d = seg[m], dist[m]
+    n = np.bincount(s, minlength=n_segments)
+    if len(s) == 0 or n.max() < min_points:
+        return 0.0
+    order = np.lexsort((d, s))
+    s, d = s[order], d[order]
+    start = np.r_[0, np.cumsum(n)[:-1]]
+
+    def seg_median(v):  # per-segment median of values sorted within each segment
+        vs = v[np.lexsort((v, s))]
+        lo = start + (n - 1) // 2
+        hi = start + n // 2
+        return 0.5 * (vs[np.minimum(lo, len(vs) - 1)] + vs[np.minimum(hi, len(vs) - 1)])
+
+    med = seg_median(d)
+    mad = seg_median(np.abs(d - med[s]))
+    var = (1.4826 * mad) ** 2
+    good = n >= min_points
+    first = float(np.median(var[good]))
+    if radius is not None:
+        thick = good & (radius >= thick_ratio * np.sqrt(first))
+        if thick.sum() >= min_thick:
+            return float(np.median(var[thick]))
+    return first
+
+
+def debias_radii(radius: np.ndarray, variance: float, radius_min_m: float = 0.001) -> np.ndarray:
+    """Radii less the bias noise adds: the mean distance of noisy surface points from an axis.
+
+    Noise of variance σ² in the cross-section moves a point of a circle of radius r to a
+    mean squared distance r² + 2σ², its mean distance to about √(r² + σ²): a 4.5 mm cane
+    under 3 mm noise measures 5.4 mm. The fitted radius r̂ (a mean distance) is mapped back
+    to √(r̂² − σ²), never below half of r̂ or `radius_min_m`.
+    """
+    if variance <= 0:
+        return radius
+    return np.maximum(np.sqrt(np.maximum(radius**2 - variance, (radius / 2) ** 2)), radius_min_m)

@@ -1,5 +1,6 @@
 """Our refinements around the paper's steps, each measured against the truth (docs/skeleton.md).
 
+    axis_nodes        move the voxel nodes of thick wood's half-shell onto its axis
     smooth_nodes      fold the visible half-shell of thick wood onto a line (off by default)
     cluster_keep      drop clusters too small to be wood, before the topology steps
     redundant_edges   topological edges that run inside a thicker branch's fitted tube
@@ -38,6 +39,77 @@ def sheet_nodes(nodes: np.ndarray, graph: csr_matrix, ratio: float = SHEET_RATIO
     cov = ((A @ outer) / n[:, None]).reshape(-1, 3, 3) - np.einsum("ni,nj->nij", m1, m1)
     lam = np.linalg.eigvalsh(cov)  # ascending
     return (n >= min_neighbours) & (lam[:, 1] > ratio * np.maximum(lam[:, 2], 1e-18))
+
+
+def axis_nodes(nodes: np.ndarray, counts: np.ndarray, voxel_m: float, radius_m: float = 0.05,
+               k: int = 40, min_radius_m: float | None = None, max_radius_m: float = 0.06,
+               rms_ratio: float = 0.15, max_gap_deg: float = 60.0, elongation: float = 1.2,
+               depth_ratio: float = 0.15, shell_ratio: float = 0.3, slab_voxels: float = 0.75
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Move each voxel node of thick wood onto its wood's axis; (nodes, moved mask).
+
+    Stereo sees the camera-facing half-shell of a trunk or cordon. Its voxels tile a
+    curved strip several voxels wide, and under 2-3 mm of depth noise two layers deep:
+    the MST of that strip runs parallel paths and rungs that no barb length removes, the
+    joint fit then shares the shell's points between them, and every one of them fits a
+    partial arc (axis on the surface, radius too small). Here, per node, the point-count
+    weighted neighbourhood within `radius_m` gives the wood's direction (its largest
+    principal axis) and, in the plane across it, a circle (Kasa's algebraic fit); the node
+    moves onto the circle's centre, keeping its place along the axis, when the
+    neighbourhood really is a tube's shell:
+
+    - a circle of radius in [min_radius_m, max_radius_m] (canes are thinner than a voxel,
+      their cross-section is a dot) fitted to within `rms_ratio` of its radius;
+    - the shell seen as one arc: no gap in it but the unseen back wider than `max_gap_deg`
+      (two canes side by side are two dots on a circle, with two wide gaps);
+    - elongated (first spread over `elongation` × the second) and with depth (third
+      spread ≥ `depth_ratio` × radius: canes fanning out in a plane are flat);
+    - the node on that shell (within `shell_ratio` × radius: a cane node beside a cordon
+      is off the cordon's circle), and the slab of neighbours at its own place along the
+      axis (± `slab_voxels` voxels) spanning at least a radius across it (a bent cane's
+      neighbours are spread along it, not across).
+    """
+    n = len(nodes)
+    moved = np.zeros(n, bool)
+    if n < 6:
+        return nodes, moved
+    lo = 0.6 * voxel_m if min_radius_m is None else min_radius_m
+    d, j = cKDTree(nodes).query(nodes, k=min(k, n), distance_upper_bound=radius_m, workers=-1)
+    valid = np.isfinite(d)
+    j = np.where(valid, j, 0)
+    w = np.where(valid, counts[j], 0).astype(float)
+    W = w.sum(axis=1)
+    mu = np.einsum("nk,nki->ni", w, nodes[j]) / W[:, None]
+    Q = nodes[j] - mu[:, None]
+    lam, vec = np.linalg.eigh(np.einsum("nk,nki,nkj->nij", w, Q, Q) / W[:, None, None])
+    e2, e1, u = vec[:, :, 0], vec[:, :, 1], vec[:, :, 2]  # depth, across, along
+    x, y, t = (np.einsum("nki,ni->nk", Q, e) for e in (e1, e2, u))
+    # Kasa: x² + y² + a x + b y + c = 0 in the weighted least-squares sense
+    A = np.stack([x, y, np.ones_like(x)], axis=-1)
+    AtA = np.einsum("nk,nki,nkj->nij", w, A, A) + 1e-15 * np.eye(3)
+    sol = np.linalg.solve(AtA, np.einsum("nk,nki,nk->ni", w, A, -(x**2 + y**2))[..., None])[..., 0]
+    cx, cy = -sol[:, 0] / 2, -sol[:, 1] / 2
+    rad = np.sqrt(np.maximum(cx**2 + cy**2 - sol[:, 2], 0.0))
+    rms = np.sqrt(np.einsum("nk,nk->n", w, (np.hypot(x - cx[:, None], y - cy[:, None]) - rad[:, None]) ** 2) / W)
+    # the second-widest angular gap around the circle (the widest is the unseen back)
+    ang = np.sort(np.where(valid, np.arctan2(y - cy[:, None], x - cx[:, None]), np.inf), axis=1)
+    nv = valid.sum(axis=1)
+    fin = np.isfinite(ang)  # sorted: the valid neighbours first
+    gaps = np.where(fin[:, 1:], np.diff(np.where(fin, ang, 0.0), axis=1), 0.0)
+    last = np.take_along_axis(ang, np.maximum(nv - 1, 0)[:, None], axis=1)[:, 0]
+    gaps = np.sort(np.c_[gaps, 2 * np.pi - (last - ang[:, 0])], axis=1)
+    # the node's own place, and the slab of neighbours at its place along the axis
+    x0, y0, t0 = (np.einsum("ni,ni->n", nodes - mu, e) for e in (e1, e2, u))
+    slab = valid & (np.abs(t - t0[:, None]) <= slab_voxels * voxel_m)
+    span = np.where(slab, np.hypot(x - x0[:, None], y - y0[:, None]), 0.0).max(axis=1)
+    ok = ((nv >= 6) & (rad >= lo) & (rad <= max_radius_m) & (rms <= rms_ratio * rad)
+          & (gaps[:, -2] <= np.deg2rad(max_gap_deg))
+          & (lam[:, 2] > elongation * lam[:, 1])
+          & (np.sqrt(np.maximum(lam[:, 0], 0.0)) >= depth_ratio * rad)
+          & (np.abs(np.hypot(x0 - cx, y0 - cy) - rad) <= shell_ratio * rad)
+          & (slab.sum(axis=1) >= 3) & (span >= rad))
+    centre = mu + cx[:, None] * e1 + cy[:, None] * e2 + t0[:, None] * u
+    return np.where(ok[:, None], centre, nodes), ok
 
 
 def smooth_nodes(nodes: np.ndarray, counts: np.ndarray, graph: csr_matrix,

@@ -1,0 +1,91 @@
+"""The graph skeletonizer under noise and gaps: our variant, the paper's, and each of our
+steps switched off, on the same clouds, with seeds and 95 % confidence intervals.
+
+Clouds: the camera-facing half of every tube of `skeleton.tubes` vines (`vine_skeleton`,
+and `drooping_vine_skeleton` for every fourth), `--vines` vines × `--seeds` sampling seeds
+per case; cases are Gaussian noise of 0.5, 1, 2 and 3 mm, the noisy ones with 5 % of the
+points cut out in 2-6 cm gaps (`skeleton.tubes.cut_gaps`). Metrics
+(`skeleton.evaluate.samples.compare`, truth restricted to what the cloud shows): F1 at
+1 cm, clusters over true clusters, median radius error.
+
+    .venv/bin/python benchmarks/robust_skeleton.py [--vines 5] [--seeds 3] [--json OUT]
+
+Variants: `graph` (ours, the default), `graph-paper` (the paper's choices:
+`skeleton.methods.PAPER`), `graph-nocycles`, and `graph` without `axis_nodes`
+(`axis_radius_m=0`), without radius debiasing (`debias=False`), without pruning of
+redundant edges.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+CASES = {"0.5 mm": (0.0005, 0.0), "1 mm": (0.001, 0.0), "2 mm, 5 % gaps": (0.002, 0.05),
+         "3 mm, 5 % gaps": (0.003, 0.05)}
+VARIANTS = {"graph": ("graph", {}), "graph-paper": ("graph-paper", {}),
+            "graph-nocycles": ("graph-nocycles", {}),
+            "graph, no axis_nodes": ("graph", {"axis_radius_m": 0.0}),
+            "graph, no debias": ("graph", {"debias": False}),
+            "graph, no pruning": ("graph", {"prune_redundant": False})}
+
+
+def clouds(noise_m: float, gaps: float, n_vines: int, n_seeds: int):
+    """(truth, points) for every vine and sampling seed of one case."""
+    from skeleton.tubes import cut_gaps, drooping_vine_skeleton, sample_visible, vine_skeleton
+
+    for v in range(n_vines):
+        truth = drooping_vine_skeleton(v) if v % 4 == 3 else vine_skeleton(v)
+        for s in range(n_seeds):
+            pts = sample_visible(truth, seed=100 * v + s, noise_m=noise_m)
+            yield truth, cut_gaps(pts, gaps, seed=100 * v + s)
+
+
+def mean_ci(x) -> tuple[float, float]:
+    """Mean and the half-width of its 95 % confidence interval (t-free: 1.96 σ/√n)."""
+    x = np.asarray(x, float)
+    return float(x.mean()), float(1.96 * x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else 0.0
+
+
+def main(argv=None) -> int:
+    from skeleton.evaluate.samples import compare, observed
+    from skeleton.methods import get_method
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--vines", type=int, default=5)
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--json", help="write the table here too")
+    a = ap.parse_args(argv)
+    out = {}
+    print(f"{a.vines} vines x {a.seeds} seeds per case; mean ± 95 % CI")
+    print(f"{'case':<16} {'variant':<22} {'F1':>15} {'clusters/true':>15} {'radius err mm':>15} {'s':>6}")
+    for case, (noise, gaps) in CASES.items():
+        data = [(t, p, observed(t, p)) for t, p in clouds(noise, gaps, a.vines, a.seeds)]
+        for v, (name, kw) in VARIANTS.items():
+            ms, sec = [], 0.0
+            for _, pts, obs in data:
+                t = time.perf_counter()
+                sk = get_method(name, **kw).run(pts)
+                sec += time.perf_counter() - t
+                ms.append(compare(sk, obs))
+            f1 = mean_ci([m["f1"] for m in ms])
+            cl = mean_ci([m["pred_clusters"] / max(m["true_clusters"], 1) for m in ms])
+            re = mean_ci([m["median_radius_error_m"] * 1e3 for m in ms])
+            out.setdefault(case, {})[v] = {"f1": f1, "clusters_ratio": cl, "radius_error_mm": re,
+                                           "seconds": sec / len(ms), "clouds": len(ms)}
+            print(f"{case:<16} {v:<22} {f1[0]:7.3f} ± {f1[1]:.3f} {cl[0]:7.2f} ± {cl[1]:.2f}  "
+                  f"{re[0]:7.2f} ± {re[1]:.2f} {sec / len(ms):6.2f}", flush=True)
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
