@@ -26,6 +26,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +98,29 @@ def run_child(path: Path, repeats: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def process_seconds(cloud: np.ndarray, tmp: Path, repeats: int) -> dict:
+    """Whole-process wall seconds of `vine skeleton run` on the cloud as a PLY and as an NPY
+    (interpreter start, imports, reading, the skeleton, writing), median of `repeats`."""
+    from plyfile import PlyData, PlyElement
+
+    v = np.zeros(len(cloud), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+    v["x"], v["y"], v["z"] = cloud.T
+    paths = {"ply": tmp / "cloud.ply", "npy": tmp / "cloud.npy"}
+    PlyData([PlyElement.describe(v, "vertex")]).write(str(paths["ply"]))
+    np.save(paths["npy"], cloud)
+    vine = Path(sys.executable).with_name("vine")
+    out = {}
+    for kind, path in paths.items():
+        walls = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            subprocess.run([str(vine), "skeleton", "run", str(path), str(tmp / "sk.npz"),
+                            "--overwrite"], check=True, capture_output=True)
+            walls.append(time.perf_counter() - t)
+        out[kind] = float(np.median(walls))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
@@ -122,18 +146,23 @@ def main(argv=None) -> int:
                   f"total/(floor+voxel) {r['total_cpu_s'] / r['floor+voxel_cpu_s']:.1f}x | "
                   f"peak RSS {r['peak_rss_mb']:.0f} MB ({r['rss_above_cloud_mb']:.0f} MB above "
                   f"the {r['cloud_mb']:.0f} MB cloud)", flush=True)
-    first = next(iter(results.values()))
+        proc = process_seconds(make_cloud(1, POINTS_PER_VINE), Path(tmp), args.repeats)
+    results["process_60k_wall_s"] = proc
+    print(f"\nwhole process, `vine skeleton run` on the 60k cloud (median of {args.repeats}): "
+          f"PLY {proc['ply']:.2f} s, NPY {proc['npy']:.2f} s")
+    results_sizes = {k: v for k, v in results.items() if k in sizes}
+    first = next(iter(results_sizes.values()))
     print("\ngrowth from the smallest cloud (time ratio vs n log n ratio):")
-    for name, r in results.items():
+    for name, r in results_sizes.items():
         n0, n1 = first["points"], r["points"]
         nlogn = n1 * math.log(n1) / (n0 * math.log(n0))
         print(f"  {name:>5}: points x{n1 / n0:6.1f}, n log n x{nlogn:6.1f}, "
               f"total CPU x{r['total_cpu_s'] / first['total_cpu_s']:6.1f}, "
               f"floor CPU x{r['floor_cpu_s'] / first['floor_cpu_s']:6.1f}")
     print("\nCPU seconds per step:")
-    steps = list(next(iter(results.values()))["steps_cpu_s"])
+    steps = list(first["steps_cpu_s"])
     print("  " + " ".join(f"{s[:16]:>16}" for s in ["size"] + steps))
-    for name, r in results.items():
+    for name, r in results_sizes.items():
         print("  " + " ".join([f"{name:>16}"] + [f"{r['steps_cpu_s'].get(s, 0):16.3f}" for s in steps]))
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))

@@ -13,7 +13,7 @@ points cut out in 2-6 cm gaps (`skeleton.tubes.cut_gaps`). Metrics
 Variants: `graph` (ours, the default), `graph-paper` (the paper's choices:
 `skeleton.methods.PAPER`), `graph-nocycles`, and `graph` without `axis_nodes`
 (`axis_radius_m=0`), without radius debiasing (`debias=False`), without pruning of
-redundant edges.
+redundant edges, without gap bridges (`bridge_m=0`).
 """
 
 from __future__ import annotations
@@ -34,7 +34,8 @@ VARIANTS = {"graph": ("graph", {}), "graph-paper": ("graph-paper", {}),
             "graph-nocycles": ("graph-nocycles", {}),
             "graph, no axis_nodes": ("graph", {"axis_radius_m": 0.0}),
             "graph, no debias": ("graph", {"debias": False}),
-            "graph, no pruning": ("graph", {"prune_redundant": False})}
+            "graph, no pruning": ("graph", {"prune_redundant": False}),
+            "graph, no bridges": ("graph", {"bridge_m": 0.0})}
 
 
 def clouds(noise_m: float, gaps: float, n_vines: int, n_seeds: int):

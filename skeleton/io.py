@@ -28,7 +28,8 @@ A_METHOD_PARAMS = F.A_PARAMS
 
 
 def read_cloud(path: str | os.PathLike) -> np.ndarray:
-    """Points (N, 3) of a cloud file: `.npy` (N, 3), or anything open3d reads (.ply/.pcd/.xyz)."""
+    """Points (N, 3) of a cloud file: `.npy` (N, 3), `.ply` (plyfile: its vertex x, y, z),
+    or anything else open3d reads (.pcd/.xyz/...; open3d is imported only for those)."""
     path = Path(path)
     if not path.exists():
         raise VineError(f"{path}: no such file")
@@ -44,6 +45,8 @@ def read_cloud(path: str | os.PathLike) -> np.ndarray:
         if pts.ndim != 2 or pts.shape[1] != 3 or not np.issubdtype(pts.dtype, np.number):
             raise VineError(f"{path}: expected a numeric (N, 3) array, got {pts.dtype} {pts.shape}")
         return np.asarray(pts)
+    if path.suffix.lower() == ".ply":
+        return read_ply_points(path)
     import open3d as o3d
 
     if path.suffix.lower() not in (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts"):
@@ -62,6 +65,25 @@ def read_cloud(path: str | os.PathLike) -> np.ndarray:
     if len(pts) == 0 and path.stat().st_size > 0 and not _empty_ply(path):
         raise VineError(f"{path}: open3d could not read any point from this file")
     return pts
+
+
+def read_ply_points(path: Path) -> np.ndarray:
+    """The vertex positions (N, 3) of a PLY point cloud (binary or ASCII), with plyfile."""
+    from plyfile import PlyData, PlyParseError
+
+    try:
+        ply = PlyData.read(str(path))
+    except (PlyParseError, ValueError, IndexError, EOFError, UnicodeDecodeError, OSError) as e:
+        raise VineError(f"{path}: not a readable PLY file ({str(e).strip() or type(e).__name__})") from None
+    names = [el.name for el in ply.elements]
+    if "vertex" not in names:
+        raise VineError(f"{path}: the PLY file has no vertex element (it holds: "
+                        f"{', '.join(names) or 'nothing'})")
+    v = ply["vertex"].data
+    missing = [c for c in ("x", "y", "z") if c not in (v.dtype.names or ())]
+    if missing:
+        raise VineError(f"{path}: the PLY vertices have no {', '.join(missing)} coordinate")
+    return np.stack([np.asarray(v[c], np.float64) for c in ("x", "y", "z")], axis=1)
 
 
 @contextlib.contextmanager

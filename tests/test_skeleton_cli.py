@@ -93,15 +93,21 @@ def test_run_warns_on_nan_rows_and_millimetres(tmp_path, capsys):
     np.save(p, pts)
     assert vine(["skeleton", "run", str(p), str(tmp_path / "a.npz")]) == 0
     assert "NaN/inf" in capsys.readouterr().err
+    # a cloud in millimetres leaves no skeleton at metre parameters: one line saying why
     np.save(p, y_cloud() * 1000)
-    assert vine(["skeleton", "run", str(p), str(tmp_path / "b.npz")]) == 0
-    assert "millimetres" in capsys.readouterr().err
+    assert vine(["skeleton", "run", str(p), str(tmp_path / "b.npz")]) == 2
+    err = capsys.readouterr().err
+    assert "millimetres" in err and "no skeleton" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "b.npz").exists()
 
 
 @pytest.mark.parametrize("case, message", [
     ("missing", "no such file"), ("shape", "(N, 3)"), ("empty", "no points"),
     ("allnan", "finite"), ("suffix", ".npz, .ply or .json"), ("param", "parameters are"),
     ("exists", "exists"), ("format", "unknown point cloud format"),
+    ("same", "the same point"), ("noskeleton", "no skeleton"),
+    ("ply-novertex", "no vertex element"), ("ply-truncated", "not a readable PLY"),
+    ("ply-garbage", "not a readable PLY"), ("ply-empty", "no points"),
 ])
 def test_run_bad_input_is_one_clear_line(case, message, cloud_npy, tmp_path, capsys):
     out, args = tmp_path / "o.npz", None
@@ -126,11 +132,66 @@ def test_run_bad_input_is_one_clear_line(case, message, cloud_npy, tmp_path, cap
     elif case == "format":
         (tmp_path / "c.las").write_bytes(b"x")
         src = str(tmp_path / "c.las")
+    elif case == "same":
+        np.save(tmp_path / "same.npy", np.ones((500, 3)))
+        src = str(tmp_path / "same.npy")
+    elif case == "noskeleton":  # scattered dust: no cluster big enough to keep
+        np.save(tmp_path / "dust.npy", np.random.default_rng(0).uniform(0, 5, (300, 3)))
+        src = str(tmp_path / "dust.npy")
+    elif case.startswith("ply"):
+        src = str(tmp_path / "c.ply")
+        write_ply_case(case, np.load(cloud_npy), src)
     rc = vine(["skeleton", "run", src, str(out), *(args or [])])
     err = capsys.readouterr().err
     assert rc == 2 and message in err and len(err.strip().splitlines()) == 1
     if case == "exists":
         assert out.read_bytes() == b"keep me"
+    else:
+        assert not out.exists()
+
+
+def write_ply_case(case: str, pts: np.ndarray, path: str) -> None:
+    """A broken PLY: faces only, cut short, not PLY at all, or zero vertices."""
+    from plyfile import PlyData, PlyElement
+
+    v = np.zeros(len(pts), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+    v["x"], v["y"], v["z"] = pts.T
+    if case == "ply-novertex":
+        f = np.zeros(2, dtype=[("vertex_indices", "i4", (3,))])
+        PlyData([PlyElement.describe(f, "face")]).write(path)
+    elif case == "ply-empty":
+        PlyData([PlyElement.describe(v[:0], "vertex")]).write(path)
+    elif case == "ply-truncated":
+        PlyData([PlyElement.describe(v, "vertex")]).write(path)
+        with open(path, "rb") as fh:
+            head = fh.read(len(pts) * 6)
+        with open(path, "wb") as fh:
+            fh.write(head)
+    else:
+        with open(path, "wb") as fh:
+            fh.write(b"not a ply file\n")
+
+
+def test_run_process_imports_neither_torch_open3d_nor_sklearn(cloud_npy, tmp_path):
+    # the whole-process time of `vine skeleton run` is mostly imports: the heavy ones stay out
+    import subprocess
+    import sys
+
+    from plyfile import PlyData, PlyElement
+
+    pts = np.load(cloud_npy)
+    v = np.zeros(len(pts), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4")])
+    v["x"], v["y"], v["z"] = pts.T
+    ply = tmp_path / "y.ply"
+    PlyData([PlyElement.describe(v, "vertex")]).write(str(ply))
+    code = ("import sys; from vine.cli import main; "
+            f"rc = main(['skeleton', 'run', {str(ply)!r}, {str(tmp_path / 'o.npz')!r}]); "
+            "print(sorted(m for m in ('torch', 'open3d', 'sklearn', 'lightning') if m in sys.modules)); "
+            "sys.exit(rc)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]"
+    assert len(Skeleton.load(tmp_path / "o.npz").edges) > 0
 
 
 def test_batch_writes_every_scan_and_appends_a_variant(clouds_h5, tmp_path, capsys):

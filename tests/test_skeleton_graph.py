@@ -261,6 +261,50 @@ def test_graph_paper_is_the_papers_choices_and_ours_beats_it():
     assert ours["f1"] > 0.95 and theirs["f1"] < ours["f1"] - 0.1
 
 
+def chain(a, b, r, n=6):
+    """A straight skeleton piece of n nodes from a to b."""
+    return polyline(line(a, b, n), r)
+
+
+def test_bridge_gaps_joins_a_cane_across_a_gap_and_into_its_cordon():
+    cordon = chain([-0.5, 0, 1.0], [0.5, 0, 1.0], 0.018, 11)
+    low = chain([0.1, 0, 1.04], [0.1, 0, 1.3], 0.005)  # broken 2 cm above the cordon
+    high = chain([0.1, 0, 1.35], [0.1, 0, 1.7], 0.005)  # and again 5 cm higher up
+    sk = refine.bridge_gaps(join(cordon, low, high))
+    assert sk.n_clusters == 1 and cycle_rank(sk) == 0
+    assert abs(sk.length_m - (1.0 + 0.26 + 0.35 + 0.04 + 0.05)) < 0.005
+    # the bridge into the cordon lands on its axis below the cane, splitting a segment
+    d = degrees(sk)
+    assert ((d == 3) & (np.linalg.norm(sk.nodes - [0.1, 0, 1.0], axis=1) < 0.01)).sum() == 1
+
+
+def test_bridge_gaps_leaves_what_does_not_continue_apart():
+    a = chain([0, 0, 1.0], [0.3, 0, 1.0], 0.005)
+    side = chain([0.33, 0.03, 1.0], [0.6, 0.03, 1.0], 0.005)  # offset 3 cm sideways
+    turned = chain([0.34, 0, 1.0], [0.34, 0, 1.3], 0.005)  # starts ahead, runs across
+    thick = chain([0.34, -0.2, 1.0], [0.6, -0.2, 1.0], 0.005)
+    far = chain([0, -0.2, 1.0], [0.25, -0.2, 1.0], 0.005)  # 9 cm gap
+    thin = chain([0, 0.4, 1.0], [0.3, 0.4, 1.0], 0.012)
+    thin2 = chain([0.33, 0.4, 1.0], [0.6, 0.4, 1.0], 0.004)  # radii 3x apart, head on
+    for parts, k in [((a, side), 2), ((a, turned), 2), ((far, thick), 2), ((thin, thin2), 2)]:
+        assert refine.bridge_gaps(join(*parts)).n_clusters == k
+    # head on and alike: joined
+    b = chain([0.33, 0, 1.0], [0.6, 0, 1.0], 0.005)
+    assert refine.bridge_gaps(join(a, b)).n_clusters == 1
+    assert refine.bridge_gaps(join(a, b), max_gap_m=0.02).n_clusters == 2
+
+
+def test_bridges_bring_a_gappy_vine_near_its_true_cluster_count():
+    from skeleton.tubes import cut_gaps
+
+    truth = vine_skeleton(0)
+    pts = cut_gaps(sample_visible(truth, seed=0, noise_m=0.002), 0.05, seed=0)
+    seen = observed(truth, pts)
+    on, off = GraphSkeletonizer().run(pts), GraphSkeletonizer(bridge_m=0).run(pts)
+    assert off.n_clusters >= 2 * seen.n_clusters >= 2 * on.n_clusters
+    assert compare(on, seen)["f1"] >= compare(off, seen)["f1"] - 0.005
+
+
 def test_tree_distance_is_the_path_length_through_the_tree():
     # a Y: 0-1-2 stem (1 cm steps), 2-3 and 2-4 arms of 2 cm and 3 cm; a separate tree 5-6
     nodes = np.array([[0, 0, 0], [0.01, 0, 0], [0.02, 0, 0], [0.04, 0, 0], [0.02, 0.03, 0],
@@ -370,7 +414,7 @@ def test_parameters_round_trip_and_are_what_the_skeleton_records():
         ("axis_radius_m", 0.05), ("smooth_iterations", 0), ("prune_redundant", True), ("fit", "joint"),
         ("radius_prior_m", 0.005), ("prior_factor", 0.05), ("smooth_factor", 0.1),
         ("debias", True), ("radius_min_m", 0.001), ("radius_max_m", 0.06), ("assign_m", 0.03),
-        ("fit_points_per_segment", 48), ("fit_iterations", 5), ("huber_m", 0.002), ("seed", 0)]
+        ("fit_points_per_segment", 48), ("fit_iterations", 5), ("huber_m", 0.002), ("bridge_m", 0.06), ("seed", 0)]
 
 
 # ---- accuracy against the true skeleton ---------------------------------------------------

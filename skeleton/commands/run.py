@@ -39,13 +39,20 @@ def run(args: argparse.Namespace) -> int:
     pts = read_cloud(args.cloud)
     if len(pts) == 0:
         raise VineError(f"{args.cloud}: the cloud has no points")
-    if not np.isfinite(pts).all(axis=1).any():
+    finite = np.isfinite(pts).all(axis=1)
+    if not finite.any():
         raise VineError(f"{args.cloud}: no point has finite coordinates")
+    if np.ptp(pts[finite], axis=0).max() == 0:
+        raise VineError(f"{args.cloud}: all {int(finite.sum())} points are the same point: "
+                        "no shape to skeletonize")
     t0 = time.perf_counter()
     with collected_warnings() as caught:
         sk = method.run(pts)
     seconds = time.perf_counter() - t0
     warns = warning_lines(caught)
+    if len(sk.edges) == 0:
+        # one line with the reason (and the scale hint, where that is the cause); no file
+        raise VineError(f"{args.cloud}: " + "; ".join(reversed(warns or ["no skeleton"])))
     for w in warns:
         sys.stderr.write(f"vine skeleton run: warning: {w}\n")
     sk.save(out, overwrite=args.overwrite)

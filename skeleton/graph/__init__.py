@@ -25,7 +25,7 @@ from skeleton.graph.fit import (assign_points, debias_radii, estimate_radii, fit
                                 noise_variance, point_distances, split_segments)
 from skeleton.graph.paper import (close_cycles, closed_forest, detect_loops, radius_graph, remove_barbs,
                                   spanning_forest, topology, voxel_downsample)
-from skeleton.graph.refine import (axis_nodes, cluster_keep, drop_edges, drop_short_clusters,
+from skeleton.graph.refine import (axis_nodes, bridge_gaps, cluster_keep, drop_edges, drop_short_clusters,
                                    redundant_edges, smooth_nodes)
 from skeleton.graph.sparse import compact
 from skeleton.model import Skeleton
@@ -71,6 +71,8 @@ class GraphSkeletonizer(Skeletonizer):
         skeleton's length, not the cloud's density).
     fit_iterations : Levenberg–Marquardt steps of the first fit (5).
     huber_m : robust-loss scale of the fit (2 mm).
+    bridge_m : longest gap `refine.bridge_gaps` joins, from a cluster's loose end to the
+        cluster its cane runs on into (60 mm; 0: off).
     seed : the fit subset's random draw.
     """
 
@@ -86,7 +88,7 @@ class GraphSkeletonizer(Skeletonizer):
                  smooth_factor: float = 0.1, debias: bool = True, radius_min_m: float = 0.001,
                  radius_max_m: float = 0.06, assign_m: float = 0.03,
                  fit_points_per_segment: int = 48, fit_iterations: int = 5,
-                 huber_m: float = 0.002, seed: int = 0):
+                 huber_m: float = 0.002, bridge_m: float = 0.06, seed: int = 0):
         self.voxel_m = voxel_m
         self.neighbour_radius_m = neighbour_radius_m
         self.barb_length_m = barb_length_m
@@ -109,14 +111,17 @@ class GraphSkeletonizer(Skeletonizer):
         self.fit_points_per_segment = fit_points_per_segment
         self.fit_iterations = fit_iterations
         self.huber_m = huber_m
+        self.bridge_m = bridge_m
         self.seed = seed
 
     def check_params(self) -> None:
         """Raise VineError on the first parameter outside its range."""
         if self.fit not in ("joint", "line"):
             raise VineError(f"fit must be 'joint' or 'line', got {self.fit!r}")
-        if not (isinstance(self.axis_radius_m, (int, float)) and self.axis_radius_m >= 0):
-            raise VineError(f"axis_radius_m must be 0 (off) or a positive number, got {self.axis_radius_m!r}")
+        for name in ("axis_radius_m", "bridge_m"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
+                raise VineError(f"{name} must be 0 (off) or a positive number, got {v!r}")
         super().check_params()
 
     def run(self, points, timings: dict | None = None) -> Skeleton:
@@ -198,10 +203,13 @@ def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Sk
                                 p.prior_factor, p.smooth_factor, (p.radius_min_m, p.radius_max_m))
         if p.debias:
             radius = debias_radii(radius, noise_variance(dist, seg, len(segments), radius), p.radius_min_m)
+    endpoints, segments = compact(endpoints, segments)
+    sk = Skeleton.from_graph(endpoints, segments, radius, params)
+    if p.bridge_m > 0:
+        with timer("bridge_gaps"):
+            sk = bridge_gaps(sk, p.bridge_m)
     with timer("drop_short_clusters"):
-        endpoints, segments = compact(endpoints, segments)
-        sk = drop_short_clusters(Skeleton.from_graph(endpoints, segments, radius, params),
-                                 p.min_cluster_m)
+        sk = drop_short_clusters(sk, p.min_cluster_m)
     if len(sk.edges) == 0:
         _warn_empty(len(pts), len(nodes))
     return sk

@@ -5,6 +5,7 @@
     cluster_keep      drop clusters too small to be wood, before the topology steps
     redundant_edges   topological edges that run inside a thicker branch's fitted tube
     drop_edges        the graph without such edges
+    bridge_gaps       join a cluster's loose end to the cluster its cane runs on into
     drop_short_clusters  clusters whose final skeleton is too short to matter
 """
 
@@ -70,11 +71,27 @@ def axis_nodes(nodes: np.ndarray, counts: np.ndarray, voxel_m: float, radius_m: 
       neighbours are spread along it, not across).
     """
     n = len(nodes)
-    moved = np.zeros(n, bool)
     if n < 6:
-        return nodes, moved
+        return nodes, np.zeros(n, bool)
     lo = 0.6 * voxel_m if min_radius_m is None else min_radius_m
-    d, j = cKDTree(nodes).query(nodes, k=min(k, n), distance_upper_bound=radius_m, workers=-1)
+    tree = cKDTree(nodes)
+    out, moved = nodes.copy(), np.zeros(n, bool)
+    # in blocks: a block's (nodes, k, 3) arrays stay a few tens of megabytes at 10 M points
+    for s0 in range(0, n, _AXIS_BLOCK):
+        sl = slice(s0, min(n, s0 + _AXIS_BLOCK))
+        out[sl], moved[sl] = _axis_block(nodes, counts, nodes[sl], tree, voxel_m, radius_m, k, lo,
+                                         max_radius_m, rms_ratio, max_gap_deg, elongation,
+                                         depth_ratio, shell_ratio, slab_voxels)
+    return out, moved
+
+
+_AXIS_BLOCK = 1 << 14
+
+
+def _axis_block(nodes, counts, own, tree, voxel_m, radius_m, k, lo, max_radius_m, rms_ratio,
+                max_gap_deg, elongation, depth_ratio, shell_ratio, slab_voxels):
+    """`axis_nodes` for the nodes `own` (a block), against all nodes."""
+    d, j = tree.query(own, k=min(k, len(nodes)), distance_upper_bound=radius_m, workers=-1)
     valid = np.isfinite(d)
     j = np.where(valid, j, 0)
     w = np.where(valid, counts[j], 0).astype(float)
@@ -99,7 +116,7 @@ def axis_nodes(nodes: np.ndarray, counts: np.ndarray, voxel_m: float, radius_m: 
     last = np.take_along_axis(ang, np.maximum(nv - 1, 0)[:, None], axis=1)[:, 0]
     gaps = np.sort(np.c_[gaps, 2 * np.pi - (last - ang[:, 0])], axis=1)
     # the node's own place, and the slab of neighbours at its place along the axis
-    x0, y0, t0 = (np.einsum("ni,ni->n", nodes - mu, e) for e in (e1, e2, u))
+    x0, y0, t0 = (np.einsum("ni,ni->n", own - mu, e) for e in (e1, e2, u))
     slab = valid & (np.abs(t - t0[:, None]) <= slab_voxels * voxel_m)
     span = np.where(slab, np.hypot(x - x0[:, None], y - y0[:, None]), 0.0).max(axis=1)
     ok = ((nv >= 6) & (rad >= lo) & (rad <= max_radius_m) & (rms <= rms_ratio * rad)
@@ -109,7 +126,7 @@ def axis_nodes(nodes: np.ndarray, counts: np.ndarray, voxel_m: float, radius_m: 
           & (np.abs(np.hypot(x0 - cx, y0 - cy) - rad) <= shell_ratio * rad)
           & (slab.sum(axis=1) >= 3) & (span >= rad))
     centre = mu + cx[:, None] * e1 + cy[:, None] * e2 + t0[:, None] * u
-    return np.where(ok[:, None], centre, nodes), ok
+    return np.where(ok[:, None], centre, own), ok
 
 
 def smooth_nodes(nodes: np.ndarray, counts: np.ndarray, graph: csr_matrix,
@@ -233,6 +250,115 @@ def drop_edges(adj: csr_matrix, topo: Topology, which: np.ndarray) -> csr_matrix
         keep &= np.array([tuple(x) not in dkey for x in np.sort(e, axis=1).tolist()], bool) \
             if len(e) else keep
     return symmetric(e[keep], w[keep], n)
+
+
+def bridge_gaps(sk: Skeleton, max_gap_m: float = 0.06, max_angle_deg: float = 30.0,
+                max_offset_m: float = 0.015, radius_ratio: float = 2.0, step_m: float = 0.005
+                ) -> Skeleton:
+    """Join clusters across gaps where the evidence says the cane continues.
+
+    Stereo leaves gaps along canes (occlusion, dropouts) longer than r_s, and each gap
+    splits a cane off its vine. A loose end (a leaf node) of one cluster is joined to a
+    point of another cluster when that point lies within `max_gap_m` ahead of it: within
+    `max_angle_deg` of the end's outward direction and `max_offset_m` of its line; when
+    the point is itself a loose end (or within `max_offset_m` of one), that end must point
+    back the same way (two halves of a cane meet head on) and the radii must agree within
+    `radius_ratio`, as they must where the point's segment runs along the bridge; a point
+    inside a segment running across may be thicker by any amount (a cane broken off its
+    cordon), not thinner by more than `radius_ratio`. Bridges go in order of length, each only between clusters not
+    yet joined (so no loop is made); a bridge into a segment splits it there. A bridge
+    takes the loose end's radius.
+    """
+    if sk.n_clusters < 2 or len(sk.edges) == 0:
+        return sk
+    nodes, edges, radius = sk.nodes.copy(), sk.edges.copy(), sk.radius.copy()
+    n = len(nodes)
+    deg = np.bincount(edges.ravel(), minlength=n)
+    node_cluster = np.zeros(n, np.int64)
+    node_cluster[edges.ravel()] = np.repeat(sk.cluster, 2)
+    leaves = np.flatnonzero(deg == 1)
+    inc = np.full(n, -1, np.int64)  # a leaf's only edge
+    inc[edges[:, 0]] = np.arange(len(edges))
+    inc[edges[:, 1]] = np.arange(len(edges))
+    le = inc[leaves]
+    other = np.where(edges[le, 0] == leaves, edges[le, 1], edges[le, 0])
+    out = nodes[leaves] - nodes[other]
+    out /= np.maximum(np.linalg.norm(out, axis=1), 1e-12)[:, None]
+    lr = radius[le]
+    leaf_dir = dict(zip(leaves.tolist(), out))
+    # targets: points every step_m along every segment (interior), and every node
+    a, b = nodes[edges[:, 0]], nodes[edges[:, 1]]
+    seg_dir = (b - a) / np.maximum(np.linalg.norm(b - a, axis=1), 1e-12)[:, None]
+    samples, sid = sample_segments(a, b, step_m, midpoints=True)
+    tgt = np.r_[samples, nodes]
+    t_seg = np.r_[sid, np.full(n, -1)]
+    t_node = np.r_[np.full(len(samples), -1), np.arange(n)]
+    t_cl = np.r_[sk.cluster[sid], node_cluster]
+    node_r = np.bincount(edges.ravel(), np.repeat(radius, 2), minlength=n) / np.maximum(deg, 1)
+    t_r = np.r_[radius[sid], node_r]
+    # a target at or within max_offset_m of a loose end is that end: the head-on rule holds
+    t_leaf = np.where(deg[np.maximum(t_node, 0)] == 1, t_node, -1)
+    t_leaf[t_node < 0] = -1
+    e_leaf = np.full(len(edges), -1, np.int64)
+    e_leaf[le] = leaves
+    near = (t_node < 0) & (e_leaf[np.maximum(t_seg, 0)] >= 0)
+    near[near] = np.linalg.norm(tgt[near] - nodes[e_leaf[t_seg[near]]], axis=1) <= max_offset_m
+    t_leaf[near] = e_leaf[t_seg[near]]
+    cos_max = np.cos(np.deg2rad(max_angle_deg))
+    cands = []
+    for i, nbrs in enumerate(cKDTree(tgt).query_ball_point(nodes[leaves], max_gap_m)):
+        j = np.asarray(nbrs, np.int64)
+        j = j[t_cl[j] != node_cluster[leaves[i]]]
+        if len(j) == 0:
+            continue
+        g = tgt[j] - nodes[leaves[i]]
+        dist = np.linalg.norm(g, axis=1)
+        along = g @ out[i]
+        ok = (along >= cos_max * dist) & (np.sqrt(np.maximum(dist**2 - along**2, 0)) <= max_offset_m)
+        ok &= t_r[j] * radius_ratio >= lr[i]
+        for k in np.flatnonzero(ok & (t_leaf[j] >= 0)):
+            back = leaf_dir[int(t_leaf[j[k]])]
+            ok[k] = (-(g[k] @ back) >= cos_max * dist[k]) and t_r[j[k]] <= radius_ratio * lr[i]
+        # a segment running along the bridge continues the cane: radii must agree there too
+        inner = ok & (t_leaf[j] < 0) & (t_seg[j] >= 0)
+        along_seg = np.abs(np.einsum("ij,ij->i", g[inner], seg_dir[t_seg[j[inner]]])) >= cos_max * dist[inner]
+        ok[np.flatnonzero(inner)[along_seg]] &= t_r[j[inner][along_seg]] <= radius_ratio * lr[i]
+        if ok.any():
+            k = np.flatnonzero(ok)[np.argmin(dist[ok])]
+            cands.append((dist[k], int(leaves[i]), int(j[k]), lr[i]))
+    if not cands:
+        return sk
+    joined = DisjointSet(np.unique(sk.cluster).tolist())
+    new_nodes, new_edges, new_r = [], [], []
+    split: dict[int, list] = {}  # segment -> [(t along it, new node id)]
+    for dist, leaf, j, r in sorted(cands):
+        ca, cb = node_cluster[leaf], t_cl[j]
+        if joined.connected(ca, cb):
+            continue
+        joined.merge(ca, cb)
+        if t_node[j] >= 0:
+            new_edges.append((leaf, int(t_node[j])))
+        else:
+            s_ = int(t_seg[j])
+            nid = n + len(new_nodes)
+            new_nodes.append(tgt[j])
+            seg_len = np.linalg.norm(b[s_] - a[s_])
+            split.setdefault(s_, []).append((np.linalg.norm(tgt[j] - a[s_]) / max(seg_len, 1e-12), nid))
+            new_edges.append((leaf, nid))
+        new_r.append(r)
+    # split the segments bridges land in: a -> p1 -> p2 ... -> b, each piece its radius
+    keep = np.ones(len(edges), bool)
+    pieces, piece_r = [], []
+    for s_, pts in split.items():
+        keep[s_] = False
+        chain = [int(edges[s_, 0])] + [nid for _, nid in sorted(pts)] + [int(edges[s_, 1])]
+        pieces += list(zip(chain[:-1], chain[1:]))
+        piece_r += [radius[s_]] * (len(chain) - 1)
+    all_nodes = np.r_[nodes, np.asarray(new_nodes).reshape(-1, 3)]
+    all_edges = np.r_[edges[keep], np.asarray(pieces, np.int64).reshape(-1, 2),
+                      np.asarray(new_edges, np.int64).reshape(-1, 2)]
+    all_r = np.r_[radius[keep], piece_r, new_r]
+    return Skeleton.from_graph(all_nodes, all_edges, all_r, sk.params)
 
 
 def drop_short_clusters(sk: Skeleton, min_m: float) -> Skeleton:
