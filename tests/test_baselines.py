@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from skeleton.baselines.adtree import AdTreeSkeletonizer, delaunay_graph, keep_main_skeleton, shortest_path_tree
-from skeleton.baselines.laplacian import LaplacianSkeletonizer, two_nearest_links
+from skeleton.baselines.laplacian import (LaplacianSkeletonizer, farthest_points, knn_mst_links,
+                                         two_nearest_links)
 from skeleton.baselines import subsample
 from skeleton.graph import GraphSkeletonizer
 from skeleton.methods import METHODS, get_method, method_name
@@ -66,6 +67,31 @@ def test_two_nearest_links_on_a_line():
     e = two_nearest_links(pts, 2, 0.05)
     # Every point links to its neighbours; ends also reach two along: a connected chain.
     assert {(0, 1), (1, 2), (2, 3), (3, 4)} <= set(map(tuple, e.tolist()))
+
+
+def test_farthest_points_and_knn_mst_on_a_line_and_a_far_pair():
+    pts = np.c_[np.arange(11) * 0.01, np.zeros(11), np.zeros(11)]
+    idx = farthest_points(pts, 3, seed=0)
+    # the second sample is the end farthest from the first; the third halves the longer gap
+    assert idx[1] == (0 if idx[0] >= 5 else 10)
+    assert np.diff(np.sort(pts[idx, 0])).min() >= 0.04
+    e = knn_mst_links(pts, 4, 0.05)
+    assert sorted(map(tuple, e.tolist())) == [(i, i + 1) for i in range(10)]  # the chain
+    far = np.r_[pts, pts + [0, 1.0, 0]]
+    e = knn_mst_links(far, 4, 0.05)
+    assert len(e) == 20  # two chains, no 1 m link
+
+
+def test_laplacian_mst_graph_is_one_tree_per_tube():
+    rng = np.random.default_rng(1)
+    pts = np.concatenate([tube(rng, [0, 0, 1], [0.4, 0, 1], 0.006, 8000),
+                          tube(rng, [0, 0.3, 1], [0.4, 0.3, 1.1], 0.006, 8000)])
+    two = LaplacianSkeletonizer(voxel_m=0.003).run(pts)
+    mst = LaplacianSkeletonizer(voxel_m=0.003, graph="mst").run(pts)
+    assert mst.n_clusters == 2 <= two.n_clusters
+    assert len(mst.edges) == len(np.unique(mst.edges)) - 2  # a forest of two trees
+    with pytest.raises(VineError, match="graph must be"):
+        LaplacianSkeletonizer(graph="knn").run(pts)
 
 
 def test_adtree_joins_everything_into_one_cluster_with_allometric_radii():

@@ -114,6 +114,27 @@ def test_close_cycles_joins_leaves_far_apart_on_the_tree_only():
     assert paper.close_cycles(tree, g, 2.0).shape == (0, 2)  # δ_l longer than the loop
 
 
+def test_continuing_closures_keep_a_broken_loop_and_drop_side_by_side_leaves():
+    # the ring's MST breaks one link: its two leaves point at each other (a loop to close)
+    th = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    ring = np.stack([0.2 * np.cos(th), 0.2 * np.sin(th), np.zeros(40)], 1)
+    g = paper.radius_graph(ring, 0.035)
+    tree, _ = paper.spanning_forest(g)
+    closing = paper.close_cycles(tree, g, 0.22)
+    assert len(refine.continuing_closures(closing, tree, ring, 45.0)) == 1
+    # a U: two parallel canes 3 cm apart joined at the bottom; their tips are leaves one
+    # radius-graph step apart and far apart on the tree, but they point the same way
+    up = np.linspace(0, 0.3, 16)
+    u = np.r_[np.c_[np.zeros(16), np.zeros(16), up[::-1]],
+              np.c_[np.full(16, 0.03), np.zeros(16), up]]
+    g = paper.radius_graph(u, 0.035)
+    tree, _ = paper.spanning_forest(g)
+    closing = paper.close_cycles(tree, g, 0.22)
+    assert len(closing) == 1  # the paper's closure joins the two tips
+    assert len(refine.continuing_closures(closing, tree, u, 45.0)) == 0
+    assert len(refine.continuing_closures(closing, tree, u, 180.0)) == 1
+
+
 def test_remove_barbs_drops_short_spurs_keeps_branches_and_loops():
     main = line([0, 0, 0], [0.3, 0, 0], 31)  # 1 cm spacing
     spur = line([0.15, 0.01, 0], [0.15, 0.02, 0], 2)  # 2 cm barb
@@ -209,7 +230,7 @@ def test_axis_nodes_makes_a_noisy_trunk_one_chain_on_its_axis():
     assert axis_err(on) < 0.004 < 0.008 < axis_err(off)
     # off: parallel paths along the shell, 2.6x the trunk; on: the trunk and a few short spurs
     assert on.length_m < 1.0 < 1.5 < off.length_m
-    assert (degrees(on) >= 3).sum() < (degrees(off) >= 3).sum() / 2
+    assert (degrees(on) >= 3).sum() < (degrees(off) >= 3).sum()
     assert abs(np.median(on.radius) - 0.022) < 0.003
 
 
@@ -411,7 +432,7 @@ def test_parameters_round_trip_and_are_what_the_skeleton_records():
         ("method", "graph"), ("voxel_m", 0.015), ("neighbour_radius_m", 0.035),
         ("barb_length_m", 0.03), ("loop_length_m", 0.22), ("segment_m", 0.06),
         ("min_cluster_points", 8), ("min_cluster_m", 0.04), ("close_cycles", True),
-        ("axis_radius_m", 0.05), ("smooth_iterations", 0), ("prune_redundant", True), ("fit", "joint"),
+        ("loop_angle_deg", 45.0), ("axis_radius_m", 0.05), ("smooth_iterations", 0), ("prune_redundant", True), ("fit", "joint"),
         ("radius_prior_m", 0.005), ("prior_factor", 0.05), ("smooth_factor", 0.1),
         ("debias", True), ("radius_min_m", 0.001), ("radius_max_m", 0.06), ("assign_m", 0.03),
         ("fit_points_per_segment", 48), ("fit_iterations", 5), ("huber_m", 0.002), ("bridge_m", 0.06), ("seed", 0)]

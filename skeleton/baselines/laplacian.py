@@ -15,8 +15,12 @@ maximum iteration count.
 
 Laplacian contraction returns points only. The vine paper evaluated it by connecting each
 contracted point to its two nearest neighbours and giving every segment one fixed radius
-(§V-A); `LaplacianSkeletonizer` does the same, after merging contracted points that fall
-into one grid cell (contraction piles hundreds of points on top of each other).
+(§V-A); `LaplacianSkeletonizer` does the same by default (`graph="two-nearest"`), after
+merging contracted points that fall into one grid cell (contraction piles hundreds of
+points on top of each other). `graph="mst"` builds the skeleton graph the way the public
+LBC implementation (pc-skeletor) does: farthest-point samples of a tenth of the contracted
+points, joined by the minimum spanning tree of their 15-nearest-neighbour graph — one tree
+per connected part instead of hundreds of 2-NN fragments.
 """
 
 from __future__ import annotations
@@ -33,7 +37,8 @@ from skeleton.model import Skeleton
 from skeleton.skeletonizer import Skeletonizer
 
 __all__ = ["LaplacianSkeletonizer", "laplacian_and_areas", "contract",
-           "merge_contracted", "two_nearest_links"]
+           "merge_contracted", "two_nearest_links", "farthest_points", "knn_mst_links"]
+GRAPHS = ("two-nearest", "mst")
 
 
 def laplacian_and_areas(points: np.ndarray, n_neighbors: int) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -102,6 +107,37 @@ def two_nearest_links(points: np.ndarray, k: int, max_link_m: float) -> np.ndarr
     return np.unique(e, axis=0).astype(np.int64)
 
 
+def farthest_points(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
+    """Indices of `n` farthest-point samples (greedy: each the farthest from those chosen)."""
+    n = min(n, len(points))
+    if n <= 0:
+        return np.zeros(0, np.int64)
+    out = np.empty(n, np.int64)
+    out[0] = np.random.default_rng(seed).integers(len(points))
+    d = np.linalg.norm(points - points[out[0]], axis=1)
+    for i in range(1, n):
+        out[i] = int(np.argmax(d))
+        d = np.minimum(d, np.linalg.norm(points - points[out[i]], axis=1))
+    return out
+
+
+def knn_mst_links(points: np.ndarray, k: int, max_link_m: float) -> np.ndarray:
+    """Edges of the minimum spanning forest of the k-nearest-neighbour graph (no edge
+    longer than `max_link_m`)."""
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
+    if len(points) < 2:
+        return np.zeros((0, 2), np.int64)
+    k = min(k, len(points) - 1)
+    d, idx = cKDTree(points).query(points, k=k + 1)
+    src = np.repeat(np.arange(len(points)), k)
+    dst, w = idx[:, 1:].reshape(-1), d[:, 1:].reshape(-1)
+    keep = (w <= max_link_m) & (w > 0)
+    g = sp.coo_matrix((w[keep], (src[keep], dst[keep])), shape=(len(points),) * 2).tocsr()
+    t = minimum_spanning_tree(g.maximum(g.T)).tocoo()
+    return np.sort(np.stack([t.row, t.col], 1), axis=1).astype(np.int64)
+
+
 class LaplacianSkeletonizer(Skeletonizer):
     """Laplacian contraction (Cao et al. 2010) evaluated as in the vine paper (§V-A).
 
@@ -127,6 +163,10 @@ class LaplacianSkeletonizer(Skeletonizer):
         radius_m: the fixed radius every segment gets (5 mm, the paper's radius prior).
         recompute_laplacian: rebuild L on the contracted points each iteration (True, as
             Cao et al.); False keeps the first Laplacian (worse on vine clouds).
+        graph: "two-nearest" (the vine paper's evaluation: each merged contracted point to
+            its `n_links` nearest) or "mst" (pc-skeletor's: farthest-point samples of a
+            tenth of the contracted points, at least 15, joined by the MST of their
+            15-NN graph; no link over `max_link_m`).
         seed: for the random cap.
     """
 
@@ -139,7 +179,7 @@ class LaplacianSkeletonizer(Skeletonizer):
                  max_attraction: float = 1024.0, termination_ratio: float = 1e-3,
                  max_iterations: int = 20, merge_m: float = 0.01, n_links: int = 2,
                  max_link_m: float = 0.05, radius_m: float = 0.005,
-                 recompute_laplacian: bool = True, seed: int = 0):
+                 recompute_laplacian: bool = True, graph: str = "two-nearest", seed: int = 0):
         self.voxel_m = voxel_m
         self.max_points = max_points
         self.n_neighbors = n_neighbors
@@ -155,7 +195,15 @@ class LaplacianSkeletonizer(Skeletonizer):
         self.max_link_m = max_link_m
         self.radius_m = radius_m
         self.recompute_laplacian = recompute_laplacian
+        self.graph = graph
         self.seed = seed
+
+    def check_params(self) -> None:
+        from vinedata.errors import VineError
+
+        if self.graph not in GRAPHS:
+            raise VineError(f"graph must be one of {', '.join(GRAPHS)}, got {self.graph!r}")
+        super().check_params()
 
     def run(self, points) -> Skeleton:
         """Contract the cloud, link contracted points to their two nearest, fixed radius."""
@@ -173,8 +221,12 @@ class LaplacianSkeletonizer(Skeletonizer):
             max_contraction=self.max_contraction, max_attraction=self.max_attraction,
             termination_ratio=self.termination_ratio, max_iterations=self.max_iterations,
             n_neighbors=self.n_neighbors, recompute_laplacian=self.recompute_laplacian)
-        nodes = merge_contracted(contracted, self.merge_m)
-        edges = two_nearest_links(nodes, self.n_links, self.max_link_m)
+        if self.graph == "mst":
+            nodes = contracted[farthest_points(contracted, max(15, len(contracted) // 10), self.seed)]
+            edges = knn_mst_links(nodes, 15, self.max_link_m)
+        else:
+            nodes = merge_contracted(contracted, self.merge_m)
+            edges = two_nearest_links(nodes, self.n_links, self.max_link_m)
         used = np.unique(edges)
         remap = np.full(len(nodes), -1, np.int64)
         remap[used] = np.arange(len(used))

@@ -25,8 +25,8 @@ from skeleton.graph.fit import (assign_points, debias_radii, estimate_radii, fit
                                 noise_variance, point_distances, split_segments)
 from skeleton.graph.paper import (close_cycles, closed_forest, detect_loops, radius_graph, remove_barbs,
                                   spanning_forest, topology, voxel_downsample)
-from skeleton.graph.refine import (axis_nodes, bridge_gaps, cluster_keep, drop_edges, drop_short_clusters,
-                                   redundant_edges, smooth_nodes)
+from skeleton.graph.refine import (axis_nodes, bridge_gaps, cluster_keep, continuing_closures,
+                                   drop_edges, drop_short_clusters, redundant_edges, smooth_nodes)
 from skeleton.graph.sparse import compact
 from skeleton.model import Skeleton
 from skeleton.skeletonizer import Skeletonizer
@@ -48,6 +48,9 @@ class GraphSkeletonizer(Skeletonizer):
     min_cluster_points, min_cluster_m : smaller clusters (cloud points, extent; skeleton
         length at the end) are dropped (8 points, 40 mm).
     close_cycles : close the loops the MST broke (False: the graph-nocycles variant).
+    loop_angle_deg : a cycle is closed only where both leaves' branches continue along the
+        closing edge within this angle (`refine.continuing_closures`; 45°; 180: the
+        paper's closure, any two leaves).
     axis_radius_m : neighbourhood of `refine.axis_nodes`, which moves the voxel nodes of
         thick wood's visible half-shell onto its axis before the graph is built (50 mm; 0:
         off). Under 3 mm of noise it lifts F1 from 0.75 to 0.93 on `skeleton.tubes` vines
@@ -83,7 +86,7 @@ class GraphSkeletonizer(Skeletonizer):
                  barb_length_m: float = 0.03, loop_length_m: float = 0.22,
                  segment_m: float = 0.06, min_cluster_points: int = 8,
                  min_cluster_m: float = 0.04, close_cycles: bool = True,
-                 axis_radius_m: float = 0.05, smooth_iterations: int = 0, prune_redundant: bool = True, fit: str = "joint",
+                 loop_angle_deg: float = 45.0, axis_radius_m: float = 0.05, smooth_iterations: int = 0, prune_redundant: bool = True, fit: str = "joint",
                  radius_prior_m: float = 0.005, prior_factor: float = 0.05,
                  smooth_factor: float = 0.1, debias: bool = True, radius_min_m: float = 0.001,
                  radius_max_m: float = 0.06, assign_m: float = 0.03,
@@ -97,6 +100,7 @@ class GraphSkeletonizer(Skeletonizer):
         self.min_cluster_points = min_cluster_points
         self.min_cluster_m = min_cluster_m
         self.close_cycles = close_cycles
+        self.loop_angle_deg = loop_angle_deg
         self.axis_radius_m = axis_radius_m
         self.smooth_iterations = smooth_iterations
         self.prune_redundant = prune_redundant
@@ -118,6 +122,9 @@ class GraphSkeletonizer(Skeletonizer):
         """Raise VineError on the first parameter outside its range."""
         if self.fit not in ("joint", "line"):
             raise VineError(f"fit must be 'joint' or 'line', got {self.fit!r}")
+        if isinstance(self.loop_angle_deg, bool) or not isinstance(self.loop_angle_deg, (int, float)) \
+                or not 0 < self.loop_angle_deg <= 180:
+            raise VineError(f"loop_angle_deg must be in (0, 180], got {self.loop_angle_deg!r}")
         for name in ("axis_radius_m", "bridge_m"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
@@ -170,6 +177,8 @@ def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Sk
         keep = cluster_keep(nodes, counts, labels, p.min_cluster_points, p.min_cluster_m)
         closing = close_cycles(tree, graph, p.loop_length_m) if p.close_cycles \
             else np.zeros((0, 2), np.int64)
+        if p.loop_angle_deg < 180:
+            closing = continuing_closures(closing, tree, nodes, p.loop_angle_deg)
         adj = closed_forest(tree, closing, nodes, keep)
     # §IV-C2: loops, barbs, topology, lines along it
     with timer("remove_barbs"):

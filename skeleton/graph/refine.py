@@ -3,6 +3,7 @@
     axis_nodes        move the voxel nodes of thick wood's half-shell onto its axis
     smooth_nodes      fold the visible half-shell of thick wood onto a line (off by default)
     cluster_keep      drop clusters too small to be wood, before the topology steps
+    continuing_closures  the paper's cycle closures that continue both ends' directions
     redundant_edges   topological edges that run inside a thicker branch's fitted tube
     drop_edges        the graph without such edges
     bridge_gaps       join a cluster's loose end to the cluster its cane runs on into
@@ -174,6 +175,50 @@ def cluster_keep(nodes: np.ndarray, counts: np.ndarray, labels: np.ndarray,
     extent = np.linalg.norm(hi - lo, axis=1)
     good = (pts >= min_points) & (extent >= min_extent_m)
     return good[labels]
+
+
+def leaf_directions(tree: csr_matrix, nodes: np.ndarray, leaves: np.ndarray,
+                    hops: int = 3) -> np.ndarray:
+    """Outward unit direction of each leaf of a forest: from the node `hops` steps back
+    along its branch (fewer where a junction comes first) to the leaf."""
+    sym = (tree + tree.T).tocsr()
+    out = np.zeros((len(leaves), 3))
+    for i, leaf in enumerate(leaves):
+        prev, cur = -1, int(leaf)
+        for step in range(hops):
+            nb = sym.indices[sym.indptr[cur]:sym.indptr[cur + 1]]
+            nb = nb[nb != prev]
+            if len(nb) != 1:
+                break
+            prev, cur = cur, int(nb[0])
+        d = nodes[leaf] - nodes[cur]
+        out[i] = d / max(np.linalg.norm(d), 1e-12)
+    return out
+
+
+def continuing_closures(closing: np.ndarray, tree: csr_matrix, nodes: np.ndarray,
+                        max_angle_deg: float) -> np.ndarray:
+    """The closing edges (`paper.close_cycles`) along which both leaves' branches continue.
+
+    The paper closes any two MST leaves one radius-graph step (35 mm) apart that are far
+    apart on the tree. Where canes cross or touch, the leaves of the broken cane point at
+    each other; but the leaves of two different canes 3 cm apart qualify too, and under
+    noise most closures are of that kind (on `skeleton.tubes` vines a third of them at
+    1 mm noise and 60 % at 3 mm cross air: they merge canes). Kept: closures whose
+    direction lies within `max_angle_deg` of the first leaf's outward direction and of
+    the reverse of the second's (`leaf_directions`).
+    """
+    if len(closing) == 0:
+        return closing
+    ends = np.unique(closing.ravel())
+    dirs = dict(zip(ends.tolist(), leaf_directions(tree, nodes, ends)))
+    e = nodes[closing[:, 1]] - nodes[closing[:, 0]]
+    e /= np.maximum(np.linalg.norm(e, axis=1), 1e-12)[:, None]
+    du = np.array([dirs[int(u)] for u in closing[:, 0]])
+    dv = np.array([dirs[int(v)] for v in closing[:, 1]])
+    c = np.cos(np.deg2rad(max_angle_deg))
+    ok = (np.einsum("ij,ij->i", du, e) >= c) & (-np.einsum("ij,ij->i", dv, e) >= c)
+    return closing[ok]
 
 
 def redundant_edges(topo: Topology, adj: csr_matrix, endpoints: np.ndarray,
