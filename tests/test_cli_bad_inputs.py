@@ -94,10 +94,12 @@ def test_full_disk_leaves_existing_output_intact(case, inputs, small_fs):
 
 
 def test_corrupt_ply_is_one_line_on_the_process_stderr(inputs, tmp_path):
-    """open3d's PLY parser writes to file descriptor 2 itself (in-process capture misses it)."""
+    """A whole process: nothing a parser prints on its own (open3d's wrote to file
+    descriptor 2, which in-process capture misses) reaches the user besides the one line."""
     r = subprocess.run(VINE + ["skeleton", "run", inputs["corrupt_ply"], str(tmp_path / "o.npz")],
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
-    assert r.stderr.splitlines() == [f"vine skeleton: error: {inputs['corrupt_ply']}: open3d could "
-                                     "not read any point from this file"], r.stderr
+    assert len(r.stderr.splitlines()) == 1, r.stderr
+    assert r.stderr.startswith(f"vine skeleton: error: {inputs['corrupt_ply']}: not a readable "
+                               "PLY file ("), r.stderr
     assert "Open3D" not in r.stdout and os.listdir(tmp_path) == []

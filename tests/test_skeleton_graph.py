@@ -103,24 +103,24 @@ def test_radius_graph_and_spanning_forest():
     assert tree[0, 2] == 0  # the long side of the triangle is what the MST drops
 
 
-def test_close_cycles_joins_leaves_far_apart_on_the_tree_only():
-    # a ring of 40 nodes (1.26 m) whose MST breaks one link; plus a 3-node spur
+def ring_tree():
+    """A ring of 40 nodes (1.26 m), its radius graph, MST (which breaks one link) and closure."""
     th = np.linspace(0, 2 * np.pi, 40, endpoint=False)
     ring = np.stack([0.2 * np.cos(th), 0.2 * np.sin(th), np.zeros(40)], 1)
     g = paper.radius_graph(ring, 0.035)
     tree, _ = paper.spanning_forest(g)
-    closing = paper.close_cycles(tree, g, 0.22)
+    return ring, g, tree, paper.close_cycles(tree, g, 0.22)
+
+
+def test_close_cycles_joins_leaves_far_apart_on_the_tree_only():
+    ring, g, tree, closing = ring_tree()
     assert len(closing) == 1
     assert paper.close_cycles(tree, g, 2.0).shape == (0, 2)  # δ_l longer than the loop
 
 
 def test_continuing_closures_keep_a_broken_loop_and_drop_side_by_side_leaves():
     # the ring's MST breaks one link: its two leaves point at each other (a loop to close)
-    th = np.linspace(0, 2 * np.pi, 40, endpoint=False)
-    ring = np.stack([0.2 * np.cos(th), 0.2 * np.sin(th), np.zeros(40)], 1)
-    g = paper.radius_graph(ring, 0.035)
-    tree, _ = paper.spanning_forest(g)
-    closing = paper.close_cycles(tree, g, 0.22)
+    ring, _, tree, closing = ring_tree()
     assert len(refine.continuing_closures(closing, tree, ring, 45.0)) == 1
     # a U: two parallel canes 3 cm apart joined at the bottom; their tips are leaves one
     # radius-graph step apart and far apart on the tree, but they point the same way

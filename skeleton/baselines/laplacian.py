@@ -59,7 +59,9 @@ def contract(points: np.ndarray, *, initial_contraction: float, contraction_gain
     L, area0 = laplacian_and_areas(P, n_neighbors)
     area0 = np.maximum(area0, 1e-30)
     total0 = area0.sum()
-    wl = initial_contraction
+    # W_L in the units of L (pc-skeletor's convention): 10³ √(mean one-ring area), so
+    # the contraction does not depend on the cloud's point spacing
+    wl = initial_contraction * 1e3 * np.sqrt(area0.mean())
     wh = np.full(len(P), initial_attraction)
     ratios = [1.0]
     for _ in range(max_iterations):
@@ -144,16 +146,19 @@ class LaplacianSkeletonizer(Skeletonizer):
     Parameters (lengths in metres):
         voxel_m: grid size of the first subsampling (3 mm: coarser grids leave too few
             points around a 4 mm cane for a surface Laplacian).
-        max_points: cap on points after subsampling (6000, a random subset); the solves
-            are O(N^1.5).
+        max_points: cap on points after subsampling (20000, a random subset; the solves
+            are O(N^1.5)). At 6000 a 4 mm cane keeps too few points across for the
+            Laplacian: F1 0.30 instead of 0.46 on synthetic stereo scans (docs/evaluation.md).
         n_neighbors: neighbours used to build the point-cloud Laplacian (30).
-        initial_contraction: W_L at the first iteration (1.0; L is dimensionless).
-        contraction_gain: s_L, the factor W_L grows by per iteration (3.0, Cao's value).
-        initial_attraction: W_H0 (1.0).
-        max_contraction, max_attraction: caps on W_L and W_H (8, 1024). Uncapped growth
-            (or pc-skeletor's 2048) collapses the one-sided stereo clouds of thin canes
-            along their length as well as across; on synthetic scans a cap of 8 gave the
-            best F1 and IoU of the caps tried (8, 30, 100, 2048), see docs/evaluation.md.
+        initial_contraction: W_L at the first iteration, in units of 10³ √(mean one-ring
+            area) (pc-skeletor's convention, where it is 1; here 0.25: of 0.25, 0.5, 1 and
+            2, the best F1 on both tube vines and synthetic stereo scans).
+        contraction_gain: s_L, the factor W_L grows by per iteration (5.0, pc-skeletor's
+            value for 10⁴-10⁵ points; Cao's 3 contracts too little in 20 iterations).
+        initial_attraction: W_H0 (0.5, pc-skeletor's).
+        max_contraction, max_attraction: caps on W_L and W_H (2048, 1024: pc-skeletor's).
+            These weights, with the 20000-point cap, match pc-skeletor 1.0.0's
+            contraction on the same clouds (`benchmarks/public_baselines.py`).
         termination_ratio: stop once the one-ring area is below this fraction of its start.
         max_iterations: iteration cap (20).
         merge_m: contracted points within one grid cell of this size are merged (10 mm);
@@ -173,9 +178,9 @@ class LaplacianSkeletonizer(Skeletonizer):
     method = "laplacian"
     positive = ("max_points", "n_neighbors", "n_links", "max_link_m", "radius_m")
 
-    def __init__(self, voxel_m: float = 0.003, max_points: int = 6000, n_neighbors: int = 30,
-                 initial_contraction: float = 1.0, contraction_gain: float = 3.0,
-                 initial_attraction: float = 1.0, max_contraction: float = 8.0,
+    def __init__(self, voxel_m: float = 0.003, max_points: int = 20000, n_neighbors: int = 30,
+                 initial_contraction: float = 0.25, contraction_gain: float = 5.0,
+                 initial_attraction: float = 0.5, max_contraction: float = 2048.0,
                  max_attraction: float = 1024.0, termination_ratio: float = 1e-3,
                  max_iterations: int = 20, merge_m: float = 0.01, n_links: int = 2,
                  max_link_m: float = 0.05, radius_m: float = 0.005,
