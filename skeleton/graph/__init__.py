@@ -1,9 +1,12 @@
 """The paper's graph-and-refine skeletonizer (§IV-C): `GraphSkeletonizer().run(points)`.
 
-    clean_points ─ voxel_downsample ─ [axis_nodes] ─ radius_graph ─ spanning_forest ─ close_cycles
-    ─ detect_loops ─ remove_barbs ─ topology ─ split_segments ─ assign_points
-    ─ fit_lines ─ [redundant_edges: prune, refit] ─ assign_points ─ fit_lines
-    ─ estimate_radii ─> Skeleton
+    clean_points ─ voxel_downsample ─ [axis_nodes] ─ radius_graph ─ spanning_forest
+    ─ close_cycles ─ [continuing_closures] ─ detect_loops ─ remove_barbs ─ topology
+    ─ split_segments ─ assign_points ─ fit_lines ─ [redundant_edges: prune, refit]
+    ─ assign_points ─ fit_lines ─ estimate_radii ─ [debias_radii] ─ [bridge_gaps]
+    ─ drop_short_clusters ─> Skeleton
+
+[bracketed] steps are ours, each with a parameter that turns it off (`graph-paper`).
 
 The steps live where they come from: `paper` (the paper's graph steps, in its order),
 `fit` (lines along topology, radius estimation), `refine` (our additions, each measured),
