@@ -178,6 +178,21 @@ def test_fit_names_its_checkpoint_folder_on_stderr(fitted):
     assert "last.ckpt" in names
 
 
+def test_lightning_info_lines_are_quiet_unless_verbose(tiny4, tmp_path):
+    # a whole process: Lightning's handlers write to the real stderr, past in-process capture
+    def fit(*extra):
+        sub, *rest = fit_args(tiny4, tmp_path, epochs=1)
+        r = subprocess.run([sys.executable, "-m", "vine.cli", "train", sub, *extra, *rest],
+                           capture_output=True, text=True, timeout=300, cwd=REPO)
+        assert r.returncode == 0, r.stderr[-2000:]
+        return r.stdout + r.stderr
+
+    quiet, loud = fit(), fit("--verbose")
+    for line in ("Seed set to 0", "GPU available:", "Tip:"):
+        assert line not in quiet and line in loud
+    assert "checkpoints in " in quiet  # what the fit says of its own stays
+
+
 @pytest.mark.parametrize("argv, line", [
     (["predict", "--ckpt_path", "unet-synth", "--data.path", "{tiny4}"],
      r"^missing --out: the masks file to write \(\.h5\)$"),

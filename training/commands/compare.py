@@ -22,6 +22,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="presets: none geometric photometric both")
     p.add_argument("--variant", default="quick", choices=["quick", "full"])
     p.add_argument("--epochs", type=int, default=None, help="override max_epochs")
+    p.add_argument("--verbose", action="store_true",
+                   help="show Lightning's INFO lines (seed, GPU available, tips)")
     add_json(p)
     p.set_defaults(passthrough=[])
 
@@ -30,8 +32,10 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
+    from training.commands.lightning import quiet_lightning
     from training.compare import compare
 
+    quiet_lightning(args.verbose)
     rows = compare(args.data, args.out, args.models, args.augment, args.variant, args.epochs,
                    args.passthrough)
     out = Path(args.out)

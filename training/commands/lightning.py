@@ -16,6 +16,10 @@ Trainer unchanged, so DDP is
 `--trainer.strategy ddp --trainer.devices N --trainer.num_nodes M`. For predict, the model's
 architecture and training scale come from the checkpoint (LightningCLI reads its
 hyper-parameters), so no config is needed.
+
+Lightning's INFO lines (the seed, "GPU available", the litlogger tip, "`Trainer.fit`
+stopped") are not printed unless `--verbose` is given (it is ours, taken out before
+LightningCLI parses the rest); warnings and errors always are.
 """
 
 from __future__ import annotations
@@ -36,17 +40,33 @@ def run(args: argparse.Namespace) -> int:
     return main([args.subcommand, *args.options])
 
 
+LIGHTNING_LOGGERS = ("lightning", "lightning.pytorch", "lightning.fabric")
+
+
+def quiet_lightning(verbose: bool) -> None:
+    """Lightning's loggers at WARNING (their INFO lines hidden) unless `verbose`."""
+    import importlib
+    import logging
+
+    importlib.import_module("lightning.pytorch")  # it sets its loggers' levels on import
+    for name in LIGHTNING_LOGGERS:
+        logging.getLogger(name).setLevel(logging.INFO if verbose else logging.WARNING)
+
+
 def main(argv: list[str]) -> int:
-    """`argv` = subcommand and its LightningCLI options."""
+    """`argv` = subcommand and its LightningCLI options (and our `--verbose`)."""
     from training.lightning import check_checkpoint, check_dataset, run_lightning
     from training.shipped import resolve_checkpoint, resolve_config
 
+    verbose = "--verbose" in argv
+    argv = [a for a in argv if a != "--verbose"]
     argv = _rewrite(_rewrite(list(argv), "--ckpt_path", resolve_checkpoint),
                     "--config", resolve_config)
     if (ckpt := _flag(argv, "--ckpt_path")) is not None:
         check_checkpoint(ckpt)
     if (data := _flag(argv, "--data.path")) is not None:
         check_dataset(data)
+    quiet_lightning(verbose)
     cli = run_lightning(argv)
     w = cli.masks_writer
     if w is not None:
