@@ -193,6 +193,23 @@ def test_lightning_info_lines_are_quiet_unless_verbose(tiny4, tmp_path):
     assert "checkpoints in " in quiet  # what the fit says of its own stays
 
 
+def test_ddp_fit_launches_two_cpu_ranks_and_writes_one_checkpoint_folder(tiny4, tmp_path):
+    # gloo on CPU: the launcher starts rank 1 by running `vine train fit ...` again
+    sub, *rest = fit_args(tiny4, tmp_path, epochs=1, name="ddp")
+    r = subprocess.run([sys.executable, "-m", "vine.cli", "train", sub, "--verbose", *rest,
+                        "--trainer.accelerator", "cpu", "--trainer.devices", "2",
+                        "--trainer.strategy", "ddp"],
+                       capture_output=True, text=True, timeout=600, cwd=REPO)
+    said = r.stdout + r.stderr
+    assert r.returncode == 0, said[-3000:]
+    assert "GLOBAL_RANK: 0, MEMBER: 1/2" in said and "GLOBAL_RANK: 1, MEMBER: 2/2" in said
+    assert "Starting with 2 processes" in said and "usage: vine" not in said
+    assert said.count("checkpoints in ") == 1
+    assert [p.name for p in (tmp_path / "ddp").iterdir()] == ["version_0"]
+    assert {p.name for p in (tmp_path / "ddp" / "version_0" / "checkpoints").glob("*.ckpt")} \
+        >= {"last.ckpt"}
+
+
 @pytest.mark.parametrize("argv, line", [
     (["predict", "--ckpt_path", "unet-synth", "--data.path", "{tiny4}"],
      r"^missing --out: the masks file to write \(\.h5\)$"),

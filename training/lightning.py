@@ -13,6 +13,7 @@ import contextlib
 import os
 import re
 import sys
+import warnings
 from pathlib import Path
 
 import torch
@@ -98,9 +99,15 @@ class VineCLI(LightningCLI):
         self.trainer.callbacks.append(self.masks_writer)
 
 
-def run_lightning(argv: list[str], run: bool = True) -> VineCLI:
+def run_lightning(argv: list[str], run: bool = True, relaunch: list[str] | None = None) -> VineCLI:
     """Run LightningCLI on `argv` (subcommand first; none when `run` is False, which only
-    builds the model, datamodule and trainer); returns the CLI object."""
+    builds the model, datamodule and trainer); returns the CLI object.
+
+    `relaunch`: the `vine` arguments that reproduce this run (`["train", "fit", ...]`). A
+    DDP fit's launcher starts the other ranks by running this process's command line again
+    (`sys.argv`); with `relaunch` that is `vine train fit ...` itself, without it (an
+    in-process call) the ranks would get a bare `vine` and stop at its usage screen.
+    """
     from training.data import VineDataModule
     from training.module import SegModule
 
@@ -109,11 +116,13 @@ def run_lightning(argv: list[str], run: bool = True) -> VineCLI:
         defaults = {"logger": False, "enable_checkpointing": False}
     else:
         defaults = {"callbacks": default_callbacks()}
-    saved, sys.argv = sys.argv, sys.argv[:1]  # argv is given explicitly; silence the warning
+    saved, sys.argv = sys.argv, sys.argv[:1] + list(relaunch or [])
     try:
         # Only a fit needs its config saved beside its checkpoints; for the other
         # subcommands LightningCLI would drop a config.yaml into the working directory.
         fit = bool(argv) and argv[0] == "fit"
+        # argv is given explicitly; sys.argv only serves the DDP launcher
+        warnings.filterwarnings("ignore", message="LightningCLI's args parameter is intended")
         return VineCLI(SegModule, VineDataModule, args=argv, run=run, trainer_defaults=defaults,
                        save_config_callback=SaveConfigCallback if fit else None,
                        save_config_kwargs={"overwrite": True},

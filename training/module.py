@@ -128,13 +128,16 @@ class SegModule(L.LightningModule):
         self._step(batch, "test")
 
     def _epoch_end(self, stage: str) -> None:
+        # torchmetrics' compute() already sums the pixel counts of every DDP rank, so each
+        # rank holds the same scores; sync_dist averages equal values (and tells Lightning so)
         s = scores_from_stats(self.stats[STAGE_KEY[stage]].compute())
         self.stats[STAGE_KEY[stage]].reset()
-        self.log(f"{stage}/macro_f1", s["macro_f1"].float(), prog_bar=stage != "train")
-        self.log(f"{stage}/miou", s["miou"].float())
+        self.log(f"{stage}/macro_f1", s["macro_f1"].float(), prog_bar=stage != "train",
+                 sync_dist=True)
+        self.log(f"{stage}/miou", s["miou"].float(), sync_dist=True)
         for i, name in enumerate(self.class_names):
-            self.log(f"{stage}/f1_{name}", s["f1"][i].float())
-            self.log(f"{stage}/iou_{name}", s["iou"][i].float())
+            self.log(f"{stage}/f1_{name}", s["f1"][i].float(), sync_dist=True)
+            self.log(f"{stage}/iou_{name}", s["iou"][i].float(), sync_dist=True)
         self.last_scores[stage] = {"macro_f1": float(s["macro_f1"]), "miou": float(s["miou"]),
                                    **{f"f1_{n}": float(s["f1"][i]) for i, n in enumerate(self.class_names)},
                                    **{f"iou_{n}": float(s["iou"][i]) for i, n in enumerate(self.class_names)}}

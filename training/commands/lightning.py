@@ -58,6 +58,7 @@ def main(argv: list[str]) -> int:
     from training.lightning import check_checkpoint, check_dataset, run_lightning
     from training.shipped import resolve_checkpoint, resolve_config
 
+    relaunch = ["train", *argv]  # what the other ranks of a DDP fit run
     verbose = "--verbose" in argv
     argv = [a for a in argv if a != "--verbose"]
     argv = _rewrite(_rewrite(list(argv), "--ckpt_path", resolve_checkpoint),
@@ -67,7 +68,7 @@ def main(argv: list[str]) -> int:
     if (data := _flag(argv, "--data.path")) is not None:
         check_dataset(data)
     quiet_lightning(verbose)
-    cli = run_lightning(argv)
+    cli = run_lightning(argv, relaunch=relaunch)
     w = cli.masks_writer
     if w is not None:
         sys.stderr.write(f"wrote {w.out}: masks of {len(w.written)} scan pairs"
