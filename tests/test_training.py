@@ -225,6 +225,10 @@ def test_ddp_fit_launches_two_cpu_ranks_and_writes_one_checkpoint_folder(tiny4, 
     (["fit", "--trainer.max_epochs", "x"], r"^--trainer.max_epochs takes int, not 'x'$"),
     (["fit", "--nope", "1"], r"^unrecognized arguments: --nope 1 \(vine train fit --help lists"),
     (["fit", "--config", "{tmp}/none.yaml"], r"^--config: File does not exist: .*unet-quick"),
+    (["fit", "--data.path", "{tiny4}", "--trainer.devices", "4096", "--trainer.accelerator", "cpu"],
+     r"^--trainer.devices 4096: this machine has \d+ CPU cores?; use at most \d+$"),
+    (["fit", "--data.path", "{tiny4}", "--trainer.devices", "0"],
+     r"^--trainer.devices 0: give a positive number of devices$"),
 ])
 def test_lightningcli_errors_are_one_line_naming_the_option(argv, line, tiny4, tmp_path, capsys):
     """jsonargparse's usage screens and config keys (`predict.out`) become one line."""
@@ -235,6 +239,18 @@ def test_lightningcli_errors_are_one_line_naming_the_option(argv, line, tiny4, t
     msg = str(e.value)
     assert "\n" not in msg and re.search(line, msg), msg
     assert capsys.readouterr().err == ""  # no usage screen, no tip
+
+
+def test_a_gpu_trainer_on_a_machine_without_one_is_one_line(tiny4):
+    import torch
+
+    from training.cli import main
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    with pytest.raises(VineError, match=r"^--trainer.accelerator gpu: this machine has no CUDA "
+                                        r"GPU \(use --trainer.accelerator cpu\)$"):
+        main(["fit", "--data.path", str(tiny4), "--trainer.accelerator", "gpu"])
 
 
 def test_fit_writes_best_and_last_checkpoints_and_records_split(tiny4, fitted, tmp_path):

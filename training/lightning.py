@@ -18,6 +18,7 @@ from pathlib import Path
 
 import torch
 from jsonargparse import ActionYesNo
+from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
@@ -123,11 +124,15 @@ def run_lightning(argv: list[str], run: bool = True, relaunch: list[str] | None 
         fit = bool(argv) and argv[0] == "fit"
         # argv is given explicitly; sys.argv only serves the DDP launcher
         warnings.filterwarnings("ignore", message="LightningCLI's args parameter is intended")
-        return VineCLI(SegModule, VineDataModule, args=argv, run=run, trainer_defaults=defaults,
-                       save_config_callback=SaveConfigCallback if fit else None,
-                       save_config_kwargs={"overwrite": True},
-                       parser_kwargs={"prog": "vine train", "exit_on_error": False},
-                       seed_everything_default=0)
+        try:
+            return VineCLI(SegModule, VineDataModule, args=argv, run=run,
+                           trainer_defaults=defaults,
+                           save_config_callback=SaveConfigCallback if fit else None,
+                           save_config_kwargs={"overwrite": True},
+                           parser_kwargs={"prog": "vine train", "exit_on_error": False},
+                           seed_everything_default=0)
+        except MisconfigurationException as e:  # Lightning's refusals of a trainer setting
+            raise VineError(f"trainer: {str(e).strip().splitlines()[0]}") from None
     finally:
         sys.argv = saved
 
@@ -201,6 +206,30 @@ def error_line(message: str, parser, argv: list[str]) -> str:
     if first.startswith("unrecognized arguments"):
         return f"{first} {helps}"
     return " ".join(lines)
+
+
+def check_devices(accelerator: str | None, devices: str | None) -> None:
+    """`--trainer.accelerator` / `--trainer.devices` this machine can honour, or one
+    VineError line, before a trainer (or any DDP rank) exists."""
+    acc = (accelerator or "auto").lower()
+    if acc in ("gpu", "cuda") and not torch.cuda.is_available():
+        raise VineError(f"--trainer.accelerator {accelerator}: this machine has no CUDA GPU "
+                        "(use --trainer.accelerator cpu)")
+    if devices is None or devices.strip().lower() in ("auto", "-1"):
+        return
+    try:
+        n = int(devices)
+    except ValueError:  # a list of device indices, e.g. [0, 1]: Lightning checks those
+        return
+    if n < 1:
+        raise VineError(f"--trainer.devices {devices}: give a positive number of devices")
+    if acc in ("gpu", "cuda") or (acc == "auto" and torch.cuda.is_available()):
+        have, what = torch.cuda.device_count(), "CUDA GPU"
+    else:
+        have, what = os.cpu_count() or 1, "CPU core"
+    if n > have:
+        raise VineError(f"--trainer.devices {n}: this machine has {have} {what}"
+                        f"{'s' if have != 1 else ''}; use at most {have}")
 
 
 def check_dataset(path: str | os.PathLike) -> None:

@@ -55,7 +55,7 @@ def quiet_lightning(verbose: bool) -> None:
 
 def main(argv: list[str]) -> int:
     """`argv` = subcommand and its LightningCLI options (and our `--verbose`)."""
-    from training.lightning import check_checkpoint, check_dataset, run_lightning
+    from training.lightning import check_checkpoint, check_dataset, check_devices, run_lightning
     from training.shipped import resolve_checkpoint, resolve_config
 
     relaunch = ["train", *argv]  # what the other ranks of a DDP fit run
@@ -67,6 +67,7 @@ def main(argv: list[str]) -> int:
         check_checkpoint(ckpt)
     if (data := _flag(argv, "--data.path")) is not None:
         check_dataset(data)
+    check_devices(_flag(argv, "--trainer.accelerator"), _flag(argv, "--trainer.devices"))
     quiet_lightning(verbose)
     cli = run_lightning(argv, relaunch=relaunch)
     w = cli.masks_writer
