@@ -47,12 +47,12 @@ def read_cloud(path: str | os.PathLike) -> np.ndarray:
         return np.asarray(pts)
     if path.suffix.lower() == ".ply":
         return read_ply_points(path)
-    import open3d as o3d
-
-    if path.suffix.lower() not in (".ply", ".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts"):
+    if path.suffix.lower() not in (".pcd", ".xyz", ".xyzn", ".xyzrgb", ".pts"):
         raise VineError(f"{path}: unknown point cloud format {path.suffix!r} "
                         "(use .npy, .ply, .pcd, .xyz, .xyzn, .xyzrgb or .pts)")
-    # open3d reports unreadable files on stdout (and its PLY parser on fd 2) and returns an
+    import open3d as o3d
+
+    # open3d reports unreadable files on stdout (and some parsers on fd 2) and returns an
     # empty cloud: silenced, so the user sees the one line below
     level = o3d.utility.get_verbosity_level()
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
@@ -62,7 +62,7 @@ def read_cloud(path: str | os.PathLike) -> np.ndarray:
     finally:
         o3d.utility.set_verbosity_level(level)
     pts = np.asarray(pc.points)
-    if len(pts) == 0 and path.stat().st_size > 0 and not _empty_ply(path):
+    if len(pts) == 0 and path.stat().st_size > 0:
         raise VineError(f"{path}: open3d could not read any point from this file")
     return pts
 
@@ -99,13 +99,6 @@ def _quiet_fd(fd: int):
         os.dup2(saved, fd)
         os.close(saved)
         os.close(null)
-
-
-def _empty_ply(path: Path) -> bool:
-    """A PLY whose header declares zero vertices is empty, not unreadable."""
-    with open(path, "rb") as f:
-        head = f.read(2048)
-    return head.startswith(b"ply") and b"element vertex 0\n" in head
 
 
 def scan_input(clouds_path: str | os.PathLike, scan_id: str) -> np.ndarray:

@@ -19,7 +19,8 @@ METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     "graph": ("skeleton.graph:GraphSkeletonizer", {}),  # the paper's graph-and-refine (§IV-C)
     "graph-nocycles": ("skeleton.graph:GraphSkeletonizer", {"close_cycles": False}),
     # the paper's own choices (§IV-C): r_s 25 mm, point-to-line fit, γ_p = k, none of our
-    # refinements; every change of ours is scored against it (docs/skeleton.md)
+    # added steps (the fit's Huber loss and point subset stay: docs/skeleton.md); every
+    # change of ours is scored against it
     "graph-paper": ("skeleton.graph:GraphSkeletonizer", PAPER),
     "laplacian": ("skeleton.baselines.laplacian:LaplacianSkeletonizer", {}),  # Cao et al. 2010
     "adtree": ("skeleton.baselines.adtree:AdTreeSkeletonizer", {}),  # Du et al. 2019, re-implemented

@@ -21,6 +21,7 @@ class Skeletonizer:
 
     method: ClassVar[str]  # the name every skeleton it makes records
     positive: ClassVar[tuple[str, ...]] = ()  # parameters that must be > 0
+    optional: ClassVar[tuple[str, ...]] = ()  # parameters that must be ≥ 0 (0: the step is off)
 
     @classmethod
     def _param_names(cls) -> list[str]:
@@ -48,14 +49,16 @@ class Skeletonizer:
 
     def check_params(self) -> None:
         """Raise VineError on the first parameter outside its range."""
-        for name in self.positive:
-            value = getattr(self, name)
-            try:
-                ok = float(value) > 0
-            except (TypeError, ValueError):
-                ok = False
-            if not ok:
-                raise VineError(f"{name} must be a positive number, got {value!r}")
+        for names, ok, what in ((self.positive, lambda v: v > 0, "a positive number"),
+                                (self.optional, lambda v: v >= 0, "0 (off) or a positive number")):
+            for name in names:
+                value = getattr(self, name)
+                try:
+                    good = not isinstance(value, bool) and ok(float(value))
+                except (TypeError, ValueError):
+                    good = False
+                if not good:
+                    raise VineError(f"{name} must be {what}, got {value!r}")
 
     def recorded_params(self) -> dict:
         """{"method": name, parameter: value, ...} in `__init__` order: what a skeleton records."""

@@ -122,17 +122,18 @@ def run_lightning(argv: list[str], run: bool = True, relaunch: list[str] | None 
         # Only a fit needs its config saved beside its checkpoints; for the other
         # subcommands LightningCLI would drop a config.yaml into the working directory.
         fit = bool(argv) and argv[0] == "fit"
-        # argv is given explicitly; sys.argv only serves the DDP launcher
-        warnings.filterwarnings("ignore", message="LightningCLI's args parameter is intended")
-        try:
-            return VineCLI(SegModule, VineDataModule, args=argv, run=run,
-                           trainer_defaults=defaults,
-                           save_config_callback=SaveConfigCallback if fit else None,
-                           save_config_kwargs={"overwrite": True},
-                           parser_kwargs={"prog": "vine train", "exit_on_error": False},
-                           seed_everything_default=0)
-        except MisconfigurationException as e:  # Lightning's refusals of a trainer setting
-            raise VineError(f"trainer: {str(e).strip().splitlines()[0]}") from None
+        with warnings.catch_warnings():
+            # argv is given explicitly; a longer sys.argv only serves the DDP launcher
+            warnings.filterwarnings("ignore", message="LightningCLI's args parameter is intended")
+            try:
+                return VineCLI(SegModule, VineDataModule, args=argv, run=run,
+                               trainer_defaults=defaults,
+                               save_config_callback=SaveConfigCallback if fit else None,
+                               save_config_kwargs={"overwrite": True},
+                               parser_kwargs={"prog": "vine train", "exit_on_error": False},
+                               seed_everything_default=0)
+            except MisconfigurationException as e:  # Lightning's refusal of a trainer setting
+                raise VineError(f"trainer: {str(e).strip().splitlines()[0]}") from None
     finally:
         sys.argv = saved
 

@@ -30,6 +30,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 from scipy.spatial import cKDTree
 
+from vinedata.errors import VineError
 from vinedata.geometry import clean_points
 
 from skeleton.baselines import subsample
@@ -204,8 +205,6 @@ class LaplacianSkeletonizer(Skeletonizer):
         self.seed = seed
 
     def check_params(self) -> None:
-        from vinedata.errors import VineError
-
         if self.graph not in GRAPHS:
             raise VineError(f"graph must be one of {', '.join(GRAPHS)}, got {self.graph!r}")
         super().check_params()

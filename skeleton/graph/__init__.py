@@ -24,8 +24,8 @@ import numpy as np
 from vinedata.errors import VineError
 from vinedata.geometry import clean_points
 
-from skeleton.graph.fit import (assign_points, debias_radii, estimate_radii, fit_lines, fit_subset, mean_radii,
-                                noise_variance, point_distances, split_segments)
+from skeleton.graph.fit import (assign_points, debias_radii, estimate_radii, fit_lines, fit_subset,
+                                mean_radii, noise_variance, point_distances, split_segments)
 from skeleton.graph.paper import (close_cycles, closed_forest, detect_loops, radius_graph, remove_barbs,
                                   spanning_forest, topology, voxel_downsample)
 from skeleton.graph.refine import (axis_nodes, bridge_gaps, cluster_keep, continuing_closures,
@@ -56,8 +56,8 @@ class GraphSkeletonizer(Skeletonizer):
         paper's closure, any two leaves).
     axis_radius_m : neighbourhood of `refine.axis_nodes`, which moves the voxel nodes of
         thick wood's visible half-shell onto its axis before the graph is built (50 mm; 0:
-        off). Under 3 mm of noise it lifts F1 from 0.75 to 0.93 on `skeleton.tubes` vines
-        (docs/skeleton.md).
+        off). Under 3 mm of noise and 5 % gaps it lifts F1 from 0.78 to 0.90 on
+        `skeleton.tubes` vines (`benchmarks/robust_skeleton.py`, docs/skeleton.md).
     smooth_iterations : sheet smoothing (`refine.smooth_nodes`; 0, off: it costs cane recall).
     prune_redundant : drop topological edges that run inside a thicker branch's fitted tube.
     fit : "joint" (axis and radius, (d − r)²) or "line" (point-to-line only; on half-shell
@@ -83,13 +83,15 @@ class GraphSkeletonizer(Skeletonizer):
     """
 
     method = "graph"
-    positive = ("voxel_m", "neighbour_radius_m", "segment_m", "assign_m")
+    positive = ("voxel_m", "neighbour_radius_m", "segment_m", "assign_m", "loop_angle_deg")
+    optional = ("axis_radius_m", "bridge_m")
 
     def __init__(self, voxel_m: float = 0.015, neighbour_radius_m: float = 0.035,
                  barb_length_m: float = 0.03, loop_length_m: float = 0.22,
                  segment_m: float = 0.06, min_cluster_points: int = 8,
                  min_cluster_m: float = 0.04, close_cycles: bool = True,
-                 loop_angle_deg: float = 45.0, axis_radius_m: float = 0.05, smooth_iterations: int = 0, prune_redundant: bool = True, fit: str = "joint",
+                 loop_angle_deg: float = 45.0, axis_radius_m: float = 0.05,
+                 smooth_iterations: int = 0, prune_redundant: bool = True, fit: str = "joint",
                  radius_prior_m: float = 0.005, prior_factor: float = 0.05,
                  smooth_factor: float = 0.1, debias: bool = True, radius_min_m: float = 0.001,
                  radius_max_m: float = 0.06, assign_m: float = 0.03,
@@ -125,14 +127,9 @@ class GraphSkeletonizer(Skeletonizer):
         """Raise VineError on the first parameter outside its range."""
         if self.fit not in ("joint", "line"):
             raise VineError(f"fit must be 'joint' or 'line', got {self.fit!r}")
-        if isinstance(self.loop_angle_deg, bool) or not isinstance(self.loop_angle_deg, (int, float)) \
-                or not 0 < self.loop_angle_deg <= 180:
-            raise VineError(f"loop_angle_deg must be in (0, 180], got {self.loop_angle_deg!r}")
-        for name in ("axis_radius_m", "bridge_m"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
-                raise VineError(f"{name} must be 0 (off) or a positive number, got {v!r}")
         super().check_params()
+        if not self.loop_angle_deg <= 180:  # > 0 and a number: `positive`
+            raise VineError(f"loop_angle_deg must be in (0, 180], got {self.loop_angle_deg!r}")
 
     def run(self, points, timings: dict | None = None) -> Skeleton:
         """Skeleton of a cloud of cane/cordon points (N, 3) in metres (`timings`: seconds per step)."""
@@ -214,7 +211,8 @@ def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Sk
         radius = estimate_radii(dist, seg, segments, len(endpoints), p.radius_prior_m,
                                 p.prior_factor, p.smooth_factor, (p.radius_min_m, p.radius_max_m))
         if p.debias:
-            radius = debias_radii(radius, noise_variance(dist, seg, len(segments), radius), p.radius_min_m)
+            sigma2 = noise_variance(dist, seg, len(segments), radius)
+            radius = debias_radii(radius, sigma2, p.radius_min_m)
     endpoints, segments = compact(endpoints, segments)
     sk = Skeleton.from_graph(endpoints, segments, radius, params)
     if p.bridge_m > 0:

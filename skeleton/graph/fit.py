@@ -277,11 +277,9 @@ def noise_variance(dist: np.ndarray, seg: np.ndarray, n_segments: int,
     n = np.bincount(s, minlength=n_segments)
     if len(s) == 0 or n.max() < min_points:
         return 0.0
-    order = np.lexsort((d, s))
-    s, d = s[order], d[order]
     start = np.r_[0, np.cumsum(n)[:-1]]
 
-    def seg_median(v):  # per-segment median of values sorted within each segment
+    def seg_median(v):  # per-segment median: v sorted within segments, segments in order
         vs = v[np.lexsort((v, s))]
         lo = start + (n - 1) // 2
         hi = start + n // 2

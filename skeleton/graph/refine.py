@@ -310,9 +310,9 @@ def bridge_gaps(sk: Skeleton, max_gap_m: float = 0.06, max_angle_deg: float = 30
     back the same way (two halves of a cane meet head on) and the radii must agree within
     `radius_ratio`, as they must where the point's segment runs along the bridge; a point
     inside a segment running across may be thicker by any amount (a cane broken off its
-    cordon), not thinner by more than `radius_ratio`. Bridges go in order of length, each only between clusters not
-    yet joined (so no loop is made); a bridge into a segment splits it there. A bridge
-    takes the loose end's radius.
+    cordon), not thinner by more than `radius_ratio`. Bridges go in order of length, each
+    only between clusters not yet joined (so no loop is made); a bridge into a segment
+    splits it there. A bridge takes the loose end's radius.
     """
     if sk.n_clusters < 2 or len(sk.edges) == 0:
         return sk
