@@ -11,6 +11,7 @@ COMMANDS = {
     "batch": ("skeleton.commands.batch", "skeletons of every scan of a clouds file"),
     "evaluate": ("skeleton.commands.evaluate", "reprojection IoU, clusters and ground-truth metrics per method"),
     "show": ("skeleton.commands.show", "PNG of a skeleton over its cloud"),
+    "canes": ("skeleton.commands.canes", "canes, their source vine and pruning cut points per scan"),
 }
 
 

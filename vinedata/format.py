@@ -36,6 +36,7 @@ they came from) hold per scan:
                     attr info (JSON build report)
     skeletons       <method>/{SKELETON_ARRAY_FIELDS}; attr params (JSON)
     pruning-weight  the E_* arrays (block at the end of this module)
+    canes           the C_* arrays and attrs (`vine skeleton canes`; block at the end)
 
 Conventions: camera frames are OpenCV's (x right, y down, z forward); a pose maps camera
 coordinates of the *left* rectified camera to world metres; the right camera sits at
@@ -102,8 +103,9 @@ KIND_MASKS = "masks"
 KIND_CLOUDS = "clouds"
 KIND_SKELETONS = "skeletons"
 KIND_PRUNING_WEIGHT = "pruning-weight"
+KIND_CANES = "canes"
 KINDS: tuple[str, ...] = (KIND_DATASET, KIND_MASKS, KIND_CLOUDS, KIND_SKELETONS,
-                          KIND_PRUNING_WEIGHT)
+                          KIND_PRUNING_WEIGHT, KIND_CANES)
 
 # Scan attributes.
 A_PRUNING_WEIGHT = "pruning_weight_kg"
@@ -342,3 +344,30 @@ def export_path(scan_id: str, name: str) -> str:
     """One array of one scan in a pruning-weight export file (`name` is one of the E_* names)."""
     return f"{scan_path(scan_id)}/{name}"
 # ---- end of pruning-weight export -----------------------------------------------------------
+
+
+# ---- cane models (`vine skeleton canes`; written by skeleton.canes.io) ------------------------
+# /scans/<id>/cane_table float64 (K, len(CANE_COLUMNS)), one row per cane (parent -1: none;
+# source_vine 0 this vine, -1 left, +1 right); polylines float64 (P, 3), cane k's points are
+# rows polyline_offsets[k]:polyline_offsets[k + 1] (int64 (K + 1,)), base first;
+# cut_table float64 (Q, len(CUT_COLUMNS)); scan attr `model` (JSON: cordon, rule, params,
+# summary). Root attrs: skeletons (path), skeletons_sha256, method, failed (JSON scan -> reason).
+C_CANE_TABLE = "cane_table"
+C_POLYLINES = "polylines"
+C_POLYLINE_OFFSETS = "polyline_offsets"
+C_CUT_TABLE = "cut_table"
+A_MODEL = "model"
+A_SKELETONS_SHA256 = "skeletons_sha256"
+A_METHOD = "method"
+A_FAILED = "failed"
+CANE_COLUMNS = ("id", "parent", "attached", "source_vine", "length_m", "base_diameter_m",
+                "mean_diameter_m", "nodes", "base_x", "base_y", "base_z", "tip_x", "tip_y",
+                "tip_z")
+CUT_COLUMNS = ("cane", "x", "y", "z", "approach_x", "approach_y", "approach_z", "s_m",
+               "keep_nodes", "reachable")
+
+
+def canes_path(scan_id: str, name: str) -> str:
+    """One array of one scan in a canes file (`name` is one of the C_* names)."""
+    return f"{scan_path(scan_id)}/{name}"
+# ---- end of cane models -------------------------------------------------------------------

@@ -1,6 +1,6 @@
 """Full validation of every vinedata v1 file kind: every group, attribute, shape, dtype, range.
 
-One check per kind (`CHECKS`, keyed by `format.KINDS`: dataset, masks, clouds, skeletons,
+One check per kind (`CHECKS`, keyed by `format.KINDS`: dataset, masks, clouds, skeletons, canes,
 pruning-weight export); `validate` picks it by the file's root `kind` attribute (what
 `vine data check` runs) and returns one line per problem, naming the HDF5 object
 ("/scans/s0/masks/side: dtype int16, expected uint8"); an empty list means valid.
@@ -454,12 +454,59 @@ def _check_pruning_weight(f: h5py.File, problems: list[str]) -> None:
     _per_scan(f, problems, scan)
 
 
+# ---- cane models --------------------------------------------------------------------------
+def _check_canes(f: h5py.File, problems: list[str]) -> None:
+    _check_root(f, F.KIND_CANES, problems)
+    for a in (F.A_SKELETONS, F.A_METHOD):
+        if a not in f.attrs:
+            problems.append(f"/: attribute {a} missing")
+
+    def scan(sid: str) -> None:
+        where = F.scan_path(sid)
+        g = f[where]
+        fields = {F.C_CANE_TABLE: (np.float64, (None, len(F.CANE_COLUMNS))),
+                  F.C_POLYLINES: (np.float64, (None, 3)),
+                  F.C_POLYLINE_OFFSETS: (np.int64, (None,)),
+                  F.C_CUT_TABLE: (np.float64, (None, len(F.CUT_COLUMNS)))}
+        arrays = {}
+        for name, (dtype, shape) in fields.items():
+            if (ds := _array(g, name, where, dtype, shape, problems)) is not None:
+                arrays[name] = ds[()]
+        try:
+            json.loads(g.attrs.get(F.A_MODEL, ""))
+        except (TypeError, ValueError):
+            problems.append(f"{where}: attribute {F.A_MODEL} missing or not JSON")
+        if len(arrays) < len(fields):
+            return
+        table, off = arrays[F.C_CANE_TABLE], arrays[F.C_POLYLINE_OFFSETS]
+        if len(off) != len(table) + 1 or (len(off) and (off[0] != 0 or np.any(np.diff(off) < 2)
+                                                         or off[-1] != len(arrays[F.C_POLYLINES]))):
+            problems.append(f"{where}/{F.C_POLYLINE_OFFSETS}: not K + 1 increasing offsets "
+                            f"(>= 2 points per cane) ending at the number of polyline points")
+        for name in fields:
+            if not np.isfinite(arrays[name]).all():
+                problems.append(f"{where}/{name}: NaN or infinite values")
+        ids = set(table[:, 0].astype(int).tolist()) if len(table) else set()
+        cuts = arrays[F.C_CUT_TABLE]
+        if len(cuts) and not set(cuts[:, 0].astype(int).tolist()) <= ids:
+            problems.append(f"{where}/{F.C_CUT_TABLE}: cut on a cane id not in {F.C_CANE_TABLE}")
+        if len(table):
+            parents = table[:, 1].astype(int)
+            if not set(parents[parents >= 0].tolist()) <= ids:
+                problems.append(f"{where}/{F.C_CANE_TABLE}: parent id not in the table")
+            if not set(table[:, 3].astype(int).tolist()) <= {-1, 0, 1}:
+                problems.append(f"{where}/{F.C_CANE_TABLE}: source_vine other than -1, 0, 1")
+
+    _per_scan(f, problems, scan)
+
+
 CHECKS: dict[str, Callable[[h5py.File, list[str]], None]] = {
     F.KIND_DATASET: _check_dataset,
     F.KIND_MASKS: _check_masks,
     F.KIND_CLOUDS: _check_clouds,
     F.KIND_SKELETONS: _check_skeletons,
     F.KIND_PRUNING_WEIGHT: _check_pruning_weight,
+    F.KIND_CANES: _check_canes,
 }
 assert set(CHECKS) == set(F.KINDS)
 

@@ -54,15 +54,23 @@ def sample_skeleton(sk: Skeleton, step_m: float = 0.002) -> tuple[np.ndarray, np
     return pts, sk.radius[sid], sk.cluster[sid]
 
 
-def observed(truth: Skeleton, points: np.ndarray, margin_m: float = 0.01,
-             step_m: float = 0.002) -> Skeleton:
-    """The part of a true skeleton the cloud shows: edges with a point within r + margin."""
+def observed_edges(truth: Skeleton, points: np.ndarray, margin_m: float = 0.01) -> np.ndarray:
+    """Edges of a true skeleton the cloud shows: a point within r + margin of the edge's middle
+    (plus half its length, so a long edge seen anywhere counts)."""
     if len(truth.edges) == 0 or len(points) == 0:
-        return Skeleton.empty(truth.params)
+        return np.zeros(len(truth.edges), bool)
     a, b = truth.nodes[truth.edges[:, 0]], truth.nodes[truth.edges[:, 1]]
     mid = 0.5 * (a + b)
     d, _ = cKDTree(np.asarray(points, np.float64)).query(mid)
-    keep = d <= truth.radius + margin_m + 0.5 * np.linalg.norm(b - a, axis=1)
+    return d <= truth.radius + margin_m + 0.5 * np.linalg.norm(b - a, axis=1)
+
+
+def observed(truth: Skeleton, points: np.ndarray, margin_m: float = 0.01,
+             step_m: float = 0.002) -> Skeleton:
+    """The part of a true skeleton the cloud shows: the `observed_edges`."""
+    keep = observed_edges(truth, points, margin_m)
+    if not keep.any():
+        return Skeleton.empty(truth.params)
     used, inv = np.unique(truth.edges[keep].ravel(), return_inverse=True)
     return Skeleton.from_graph(truth.nodes[used], inv.reshape(-1, 2), truth.radius[keep],
                                truth.params)
@@ -96,4 +104,4 @@ def cycle_rank(sk: Skeleton) -> int:
     return int(len(sk.edges) - used + sk.n_clusters)
 
 
-__all__ = ["f1_score", "match_samples", "sample_skeleton", "observed", "compare", "cycle_rank"]
+__all__ = ["f1_score", "match_samples", "sample_skeleton", "observed_edges", "observed", "compare", "cycle_rank"]

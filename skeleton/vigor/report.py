@@ -159,6 +159,10 @@ def vigor_report(dataset: str | os.PathLike, clouds: str | os.PathLike,
             "models": {k: v.summary() for k, v in scores.items()},
             "drop_one": {k: v.summary() for k, v in drops.items()},
             "coef_z": dict(zip(t.names, map(float, full.coef_))),
+            # each vine's mean prediction while it was in a test split (never fitted on it):
+            # what `vine skeleton canes --rule balanced --pruning-weights` reads
+            "predicted_kg": {sid: float(v) for sid, v in zip(t.scan_ids, scores[OURS].oof_mean)
+                             if np.isfinite(v)},
             "feature_mean": dict(zip(t.names, map(float, t.X.mean(axis=0)))),
         }
         if out is not None:

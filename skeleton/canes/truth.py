@@ -1,0 +1,195 @@
+"""The cane model against truth (synthetic scans): instances, attribution, lengths, cuts.
+
+True canes come from the dataset's truth skeleton: each woody tube of the generator is a
+run of consecutive edges (`vinedata.synth.growth.skeleton_arrays` writes a tube's edges in
+order, each starting where the last ended); its one-year cane tubes are the true canes,
+and a cane tube whose `cane_id` an earlier tube already has is a lateral of that tube.
+
+- instance precision / recall: a predicted cane matches a true one when at least half of
+  its length lies within `tol_m` (1 cm) of it; matches are one to one, the longest overlap first;
+  recall is over the observable true canes (at least `min_seen_m` of the cane has cloud
+  points around it, `skeleton.evaluate.samples.observed_edges`);
+- attribution accuracy: matched canes whose source vine is the true one;
+- length error: |L_pred - L_true| / L_true over matched canes, L_true the observed length
+  (what a camera can measure), and the same against the full true length;
+- diameter error: |d_pred - d_true| of the mean and of the base diameter (mm);
+- cut-point error: the same rule applied to the true canes; distance between the cut on a
+  matched predicted cane and the cut on its true cane, where both have one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from vinedata import format as F
+from vinedata.geometry import sample_segments
+
+from skeleton.canes.model import Cane, VineCanes
+from skeleton.evaluate.samples import observed_edges
+from skeleton.model import Skeleton
+
+__all__ = ["true_canes", "match_canes", "CaneMetrics", "cane_metrics", "summarize_cane_metrics"]
+
+
+def true_canes(truth: dict[str, np.ndarray], internode_m: float, points: np.ndarray | None = None,
+               margin_m: float = 0.01) -> tuple[VineCanes, np.ndarray]:
+    """The true canes of a truth skeleton as a `VineCanes`, and each cane's observed length (m)."""
+    nodes, edges = truth["nodes"], truth["edges"]
+    radius = np.asarray(truth["radius"], np.float64)
+    seen = np.ones(len(edges), bool)
+    if points is not None:
+        sk = Skeleton.from_graph(nodes, edges, radius)
+        seen = observed_edges(sk, points, margin_m=margin_m)
+    # tubes: runs of edges each starting at the previous edge's end, with one cane id
+    brk = np.ones(len(edges), bool)
+    brk[1:] = (edges[1:, 0] != edges[:-1, 1]) | (truth["cane_id"][1:] != truth["cane_id"][:-1])
+    start = np.nonzero(brk)[0]
+    stop = np.append(start[1:], len(edges))
+    is_cane = (truth["edge_class"] == F.CANE) & (truth["cane_age"] == 1)
+    canes, seen_len, first_of = [], [], {}
+    for a, b in zip(start, stop):
+        if not is_cane[a]:
+            continue
+        e = np.arange(a, b)
+        poly = nodes[np.concatenate([[edges[a, 0]], edges[e, 1]])]
+        cid = int(truth["cane_id"][a])
+        parent = first_of.get(cid)
+        k = len(canes)
+        first_of.setdefault(cid, k)
+        seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+        seen_len.append(float(seg[seen[e]].sum()))
+        canes.append(Cane(id=k, parent=parent, attached=True,
+                          source_vine=int(truth["vine_offset"][a]), polyline=poly,
+                          radius=radius[e], edges=e, internode_m=internode_m))
+    vc = VineCanes(scan_id="truth", canes=canes, cuts=[], cordon_extent_x=(np.nan, np.nan),
+                   cordon_z_m=np.nan, trunk_x_m=np.nan)
+    return vc, np.asarray(seen_len)
+
+
+def _samples(c: Cane, step_m: float) -> np.ndarray:
+    return sample_segments(c.polyline[:-1], c.polyline[1:], step_m, midpoints=True)[0]
+
+
+def match_canes(pred: list[Cane], truth: list[Cane], eligible: np.ndarray, tol_m: float = 0.01,
+                min_fraction: float = 0.5, step_m: float = 0.005) -> list[tuple[int, int, float]]:
+    """One-to-one (pred index, true index, overlap fraction) pairs: ≥ `min_fraction` of the
+    predicted cane's length within `tol_m` of the true cane, the longest overlap first."""
+    tidx = [i for i in range(len(truth)) if eligible[i]]
+    if not pred or not tidx:
+        return []
+    ts = [_samples(truth[i], step_m) for i in tidx]
+    owner = np.concatenate([np.full(len(s), j) for j, s in enumerate(ts)])
+    tree = cKDTree(np.concatenate(ts))
+    pairs = []
+    for p, c in enumerate(pred):
+        ps = _samples(c, step_m)
+        near = tree.query_ball_point(ps, tol_m)
+        hit = np.zeros(len(tidx))
+        for nb in near:
+            if nb:
+                hit[np.unique(owner[nb])] += 1
+        frac = hit / max(len(ps), 1)
+        for j in np.nonzero(frac >= min_fraction)[0]:
+            # ranked by the length that lies on the true cane: a short piece wholly on it
+            # must not take the match from the long one that covers it
+            pairs.append((float(hit[j]), float(frac[j]), p, tidx[j]))
+    pairs.sort(key=lambda t: -t[0])
+    used_p, used_t, out = set(), set(), []
+    for _, f, p, t in pairs:
+        if p in used_p or t in used_t:
+            continue
+        used_p.add(p)
+        used_t.add(t)
+        out.append((p, t, f))
+    return out
+
+
+@dataclass
+class CaneMetrics:
+    n_pred: int
+    n_true: int
+    n_matched: int
+    precision: float
+    recall: float
+    f1: float
+    attribution_accuracy: float
+    median_length_error: float  # relative, against the observed true length
+    median_length_error_full: float  # relative, against the full true length
+    median_diameter_error_mm: float
+    median_base_diameter_error_mm: float
+    n_cut_pairs: int
+    median_cut_error_m: float
+    cut_recall: float  # true cuts on matched canes with a predicted cut
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def cane_metrics(pred: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray,
+                 min_seen_m: float = 0.1, tol_m: float = 0.01, min_pred_m: float = 0.1
+                 ) -> CaneMetrics:
+    """All cane metrics of one scan (the truth with the same rule applied, for cuts).
+
+    Predicted canes shorter than `min_pred_m` are not scored (they cannot be told from
+    skeleton noise by a 1 cm tolerance); true canes count when `min_seen_m` of them is seen.
+    """
+    P = [c for c in pred.canes if c.length_m >= min_pred_m]
+    T = truth_canes.canes
+    eligible = seen_len >= min_seen_m
+    pairs = match_canes(P, T, eligible, tol_m=tol_m)
+    n_p, n_t, n_m = len(P), int(eligible.sum()), len(pairs)
+    prec = n_m / n_p if n_p else float("nan")
+    rec = n_m / n_t if n_t else float("nan")
+    f1 = 2 * prec * rec / (prec + rec) if n_m else 0.0
+    nan = float("nan")
+    if not pairs:
+        return CaneMetrics(n_p, n_t, 0, prec, rec, f1, nan, nan, nan, nan, nan, 0, nan, nan)
+    attr = np.mean([P[p].source_vine == T[t].source_vine for p, t, _ in pairs])
+    len_err = [abs(P[p].length_m - seen_len[t]) / max(seen_len[t], 1e-9) for p, t, _ in pairs]
+    len_full = [abs(P[p].length_m - T[t].length_m) / T[t].length_m for p, t, _ in pairs]
+    d_err = [abs(P[p].mean_diameter_m - T[t].mean_diameter_m) * 1e3 for p, t, _ in pairs]
+    b_err = [abs(P[p].base_diameter_m() - T[t].base_diameter_m()) * 1e3 for p, t, _ in pairs]
+    pcut = {c.cane: c for c in pred.cuts}
+    tcut = {c.cane: c for c in truth_canes.cuts}
+    P_ids = {p: P[p].id for p, _, _ in pairs}
+    cut_err, n_tcut, n_both = [], 0, 0
+    for p, t, _ in pairs:
+        tc = tcut.get(T[t].id)
+        if tc is None:
+            continue
+        n_tcut += 1
+        pc = pcut.get(P_ids[p])
+        if pc is not None:
+            n_both += 1
+            cut_err.append(float(np.linalg.norm(pc.position - tc.position)))
+    return CaneMetrics(
+        n_p, n_t, n_m, prec, rec, f1, float(attr), float(np.median(len_err)),
+        float(np.median(len_full)), float(np.median(d_err)), float(np.median(b_err)),
+        n_both, float(np.median(cut_err)) if cut_err else nan,
+        n_both / n_tcut if n_tcut else nan)
+
+
+def summarize_cane_metrics(rows: list[dict]) -> dict:
+    """Pooled over scans: instance counts summed, errors as the median of the scan medians."""
+    if not rows:
+        return {}
+    n_p = sum(r["n_pred"] for r in rows)
+    n_t = sum(r["n_true"] for r in rows)
+    n_m = sum(r["n_matched"] for r in rows)
+    p = n_m / n_p if n_p else float("nan")
+    r = n_m / n_t if n_t else float("nan")
+
+    def med(k):
+        v = np.array([x[k] for x in rows], float)
+        return float(np.nanmedian(v)) if np.isfinite(v).any() else float("nan")
+
+    return {"scans": len(rows), "n_pred": n_p, "n_true": n_t, "n_matched": n_m,
+            "precision": p, "recall": r, "f1": 2 * p * r / (p + r) if n_m else 0.0,
+            "attribution_accuracy": float(np.nansum([x["attribution_accuracy"] * x["n_matched"]
+                                                     for x in rows]) / max(n_m, 1)),
+            **{k: med(k) for k in ("median_length_error", "median_length_error_full",
+                                    "median_diameter_error_mm", "median_base_diameter_error_mm",
+                                    "median_cut_error_m", "cut_recall")}}
