@@ -11,6 +11,7 @@ from skeleton.evaluate.runner import evaluate, format_table, parse_methods, writ
 from skeleton.evaluate.truth import ground_truth_metrics, junction_recall, radius_relative_curve, truth_to_skeleton
 from skeleton.model import Skeleton
 from skeleton.evaluate.reproject import reprojection_iou, scan_views
+from vinedata import format as F
 from vinedata.errors import VineError
 
 FAST = {"laplacian": {"max_points": 1500}, "adtree": {"max_points": 3000}}
@@ -189,3 +190,29 @@ def test_stored_skeletons_are_read_not_rerun(synth_clouds, tmp_path):
     a, b = fresh.rows[0], stored.rows[0]
     assert a["iou"] == pytest.approx(b["iou"]) and a["clusters"] == b["clusters"]
     assert np.isnan(b["seconds"]) and not np.isnan(stored.rows[1]["seconds"])  # adtree was run
+
+
+def test_cane_columns_score_the_cane_model_and_match_the_library(synth_clouds):
+    """--canes: graph's row holds what `skeleton.canes.truth.score_canes` gives for the same
+    skeleton."""
+    from skeleton.canes.truth import score_canes
+    from skeleton.graph import GraphSkeletonizer
+    from vinedata.clouds.file import load_scan_cloud
+    from vinedata.store import VineFile
+
+    ds, clouds = synth_clouds
+    ev = evaluate(ds, clouds, ["graph"], show_progress=False, canes=True)
+    row = ev.rows[0]
+    cloud = load_scan_cloud(clouds, row["scan"])
+    keep = np.isin(cloud.classes, (F.CANE, F.CORDON))
+    pts, cls = np.asarray(cloud.points[keep], np.float64), cloud.classes[keep]
+    with VineFile(ds) as vf:
+        truth = vf.scan(row["scan"]).truth_skeleton()
+    sk = GraphSkeletonizer().run(pts)
+    want, _ = score_canes(sk, pts, cls, truth)
+    for k in ("f1", "attribution_accuracy", "median_length_error", "n_matched"):
+        assert row[f"cane_{k}"] == pytest.approx(want[k], nan_ok=True), k
+    assert 0 < row["cane_n_matched"] <= row["cane_n_true"]
+    # true disparity, true labels at the `test` preset: measured 0.80 and 0.92
+    assert row["cane_f1"] > 0.6 and row["cane_attribution_accuracy"] > 0.8
+    assert "cane_f1" in ev.summary["graph"]

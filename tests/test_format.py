@@ -137,7 +137,32 @@ def kinds(tiny_h5, tmp_path_factory):
             g.create_dataset(F.E_FEATURES, data=np.array([1.0, 2.0, np.nan]))
             _skeleton_arrays(g.create_group(F.E_SKELETON))
     out[F.KIND_PRUNING_WEIGHT] = root / "pw.h5"
+    out[F.KIND_CANES] = _canes_file(root / "canes.h5")
     return out
+
+
+def _canes_file(path):
+    """A canes file of two scans: a cordon with two canes, the spur rule's cuts."""
+    from skeleton.canes import CaneModel, SpurRule
+    from skeleton.canes.io import write_scan_canes
+    from skeleton.model import Skeleton
+
+    arm = np.c_[np.linspace(-1, 1, 101), np.zeros(101), np.full(101, 1.7)]
+    nodes = [arm]
+    edges = [np.c_[np.arange(100), np.arange(1, 101)]]
+    radius = [np.full(100, 0.02)]
+    for k, (x0, dx) in enumerate(((30, 0.3), (70, -0.2))):
+        cane = arm[x0] + np.linspace(0, 1, 31)[1:, None] * [dx, -0.1, 0.6]
+        base = sum(len(n) for n in nodes)
+        nodes.append(cane)
+        edges.append(np.c_[[x0, *range(base, base + 29)], range(base, base + 30)])
+        radius.append(np.full(30, 0.004))
+    sk = Skeleton.from_graph(np.vstack(nodes), np.vstack(edges), np.concatenate(radius))
+    with h5py.File(path, "w") as f:
+        _root(f, F.KIND_CANES, **{F.A_SKELETONS: "s.h5", F.A_METHOD: "graph", F.A_FAILED: "{}"})
+        for sid in ("scan000", "scan001"):
+            write_scan_canes(f, SpurRule().apply(CaneModel().run(sk, scan_id=sid)))
+    return path
 
 
 def _put(f, path, data):
@@ -197,6 +222,14 @@ DAMAGE = [
     ("pruning-weight", lambda f: _put(f, f"{PW}/edges", np.array([[0, 1], [-1, 2]], np.int64)),
      f"{PW}/edges: index outside nodes"),
     ("pruning-weight", lambda f: f.__delitem__(PW), f"{PW}: missing (the file was exported with"),
+    # canes
+    ("canes", lambda f: _put(f, f"{S0}/{F.C_POLYLINE_OFFSETS}", np.array([0, 5, 3], np.int64)),
+     f"{S0}/{F.C_POLYLINE_OFFSETS}: not K + 1 increasing offsets"),
+    ("canes", lambda f: f[f"{S0}/{F.C_CUT_TABLE}"].__setitem__((0, 0), 99.0),
+     f"{S0}/{F.C_CUT_TABLE}: cut on a cane id not in"),
+    ("canes", lambda f: _put(f, f"{S0}/{F.C_CANE_TABLE}", np.zeros((2, 3))),
+     f"{S0}/{F.C_CANE_TABLE}: shape (2, 3), expected (N, 14)"),
+    ("canes", lambda f: f[S0].attrs.__delitem__(F.A_MODEL), f"{S0}: attribute model missing"),
 ]
 
 

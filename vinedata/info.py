@@ -120,13 +120,33 @@ def _pruning_weight(vf: VineFile) -> dict[str, Any]:
             "skeletons": str(vf.h5.attrs.get(F.A_SKELETONS, "")), "scans": scans}
 
 
+def _canes(vf: VineFile) -> dict[str, Any]:
+    import json
+
+    scans = []
+    for sid in vf.scan_ids:
+        g = vf.h5[F.scan_path(sid)]
+        try:
+            summary = json.loads(g.attrs.get(F.A_MODEL, "{}")).get("summary", {})
+        except ValueError:
+            summary = {}
+        scans.append({"scan_id": sid, **{k: summary.get(k) for k in (
+            "own_canes", "neighbour_canes", "laterals", "fragments", "cuts", "kept_nodes")}})
+    try:
+        failed = json.loads(vf.h5.attrs.get(F.A_FAILED, "{}"))
+    except ValueError:
+        failed = {}
+    return {"skeletons": str(vf.h5.attrs.get(F.A_SKELETONS, "")),
+            "method": str(vf.h5.attrs.get(F.A_METHOD, "")), "failed": failed, "scans": scans}
+
+
 def _pair_order(pair: str) -> int:
     return F.PAIRS.index(pair) if pair in F.PAIRS else len(F.PAIRS)
 
 
 SUMMARIES: dict[str, Callable[[VineFile], dict[str, Any]]] = {
     F.KIND_DATASET: _dataset, F.KIND_MASKS: _masks, F.KIND_CLOUDS: _clouds,
-    F.KIND_SKELETONS: _skeletons, F.KIND_PRUNING_WEIGHT: _pruning_weight,
+    F.KIND_SKELETONS: _skeletons, F.KIND_PRUNING_WEIGHT: _pruning_weight, F.KIND_CANES: _canes,
 }
 
 

@@ -99,7 +99,7 @@ def split_cordon(skel: Skeleton, ecls: np.ndarray, trunk_min_tilt_deg: float = 5
 
 
 # ---- step 3: this vine's cordon
-MIN_ARM = 0.4
+MIN_ARM = 0.3  # of the vine spacing: shorter arms than this are not seen in a trained vineyard
 TRUNK_WINDOW_M = 0.4
 def cordon_extent(skel: Skeleton, arms: np.ndarray, trunk: np.ndarray, gap_m: float = 0.08,
                   vine_spacing_m: float = CONCORD_VINE_SPACING_M, step_m: float = 0.01
@@ -167,7 +167,7 @@ def branches(skel: Skeleton, cane: np.ndarray, special: np.ndarray) -> list[Bran
     def walk(start: int, nxt: int, e: int) -> Branch:
         nodes, edges = [start, nxt], [e]
         used[e] = True
-        prev, cur = start, nxt
+        cur = nxt
         while cur not in stop:
             cand = [(v, k) for v, k in adj[cur] if not used[k]]
             if not cand:
@@ -176,7 +176,7 @@ def branches(skel: Skeleton, cane: np.ndarray, special: np.ndarray) -> list[Bran
             used[k] = True
             nodes.append(v)
             edges.append(k)
-            prev, cur = cur, v
+            cur = v
         return Branch(nodes, edges)
 
     for s in sorted(stop):
@@ -687,6 +687,9 @@ def cane_model(skel: Skeleton, points: np.ndarray | None = None, classes: np.nda
 def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCanes:
     if len(skel.edges) == 0:
         raise CaneError("empty skeleton")
+    deg = np.bincount(skel.edges.ravel(), minlength=len(skel.nodes))
+    if deg.max() < 3 and skel.n_clusters == 1:
+        raise CaneError("a single cluster with no branching: no cordon with canes on it")
     ecls = edge_classes(skel, points, classes, cordon_radius_m=p.cordon_radius_m)
     trunk, arms = split_cordon(skel, ecls)
     lo, hi, trunk_x, z = cordon_extent(skel, arms, trunk, gap_m=p.gap_m,
@@ -696,9 +699,6 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
         raise CaneError("no cane edges in the skeleton")
     cordon = ecls == F.CORDON
     bases = base_nodes(skel, cane, cordon, attach_m=p.attach_m)
-    deg = np.bincount(skel.edges.ravel(), minlength=len(skel.nodes))
-    if deg.max() < 3 and skel.n_clusters == 1:
-        raise CaneError("a single cluster with no branching: not a vine")
     cane = drop_barbs(skel, cane, bases, barb_m=p.barb_m)
     brs = branches(skel, cane, bases)
     links = pair_junctions(skel, brs, bases, max_turn_deg=p.max_turn_deg,

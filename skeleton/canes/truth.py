@@ -31,7 +31,8 @@ from skeleton.canes.model import Cane, VineCanes
 from skeleton.evaluate.samples import observed_edges
 from skeleton.model import Skeleton
 
-__all__ = ["true_canes", "match_canes", "CaneMetrics", "cane_metrics", "summarize_cane_metrics"]
+__all__ = ["true_canes", "match_canes", "CaneMetrics", "cane_metrics", "summarize_cane_metrics",
+           "score_canes"]
 
 
 def true_canes(truth: dict[str, np.ndarray], internode_m: float, points: np.ndarray | None = None,
@@ -193,3 +194,25 @@ def summarize_cane_metrics(rows: list[dict]) -> dict:
             **{k: med(k) for k in ("median_length_error", "median_length_error_full",
                                     "median_diameter_error_mm", "median_base_diameter_error_mm",
                                     "median_cut_error_m", "cut_recall")}}
+
+
+def score_canes(skel: Skeleton, points: np.ndarray, classes: np.ndarray | None,
+                truth: dict[str, np.ndarray], model=None, rule=None,
+                pruning_weight_kg: float | None = None, scan_id: str = "") -> tuple[dict, VineCanes]:
+    """Cane model of one skeleton scored against its truth (the same rule on both sides).
+
+    Returns the `CaneMetrics` as a dict (plus the model's seconds) and the cane model.
+    """
+    import time
+
+    from skeleton.canes.decompose import CaneModel
+    from skeleton.canes.rules import SpurRule
+
+    model = model or CaneModel()
+    rule = rule or SpurRule()
+    t0 = time.perf_counter()
+    vc = rule.apply(model.run(skel, points, classes, scan_id=scan_id), pruning_weight_kg)
+    seconds = time.perf_counter() - t0
+    tc, seen = true_canes(truth, model.internode_m, points)
+    tc = rule.apply(tc, pruning_weight_kg)
+    return {**cane_metrics(vc, tc, seen).as_dict(), "seconds": seconds}, vc

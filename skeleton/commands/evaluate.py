@@ -32,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--skeletons", default=None,
                    help="skeletons file (vine skeleton batch): methods stored there are read, "
                         "not run again (graph-nocycles = batch --no-close-cycles)")
+    p.add_argument("--canes", action="store_true",
+                   help="also score the per-cane model (canes, source vine, spur cut points) "
+                        "against the true canes: cane_* columns (synthetic scans)")
     p.add_argument("--means-only", action="store_true", help="print only the mean table")
     add_json(p)
     add_overwrite(p)
@@ -61,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     ev = evaluate(args.dataset, args.clouds, methods, masks_path=args.masks, scans=args.scans,
                   out_dir=args.out, n_overlays=args.overlays if args.out else 0,
                   poses=args.poses, overwrite=args.overwrite, skeletons_path=args.skeletons,
-                  workers=args.workers)
+                  workers=args.workers, canes=args.canes)
     written = write_outputs(ev, args.out, overwrite=args.overwrite) if args.out else {}
     if args.json:
         doc = ev.as_dict()

@@ -19,6 +19,7 @@ import glob
 import json
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -77,7 +78,8 @@ def evaluate(dataset_path, clouds_path, methods: Sequence[str] = DEFAULT_METHODS
              masks_path=None, scans: str | None = None, out_dir=None, n_overlays: int = 1,
              mask_classes: Sequence[int] = DEFAULT_MASK_CLASSES, method_params=None,
              poses: str = "refined", show_progress: bool = True,
-             overwrite: bool = False, skeletons_path=None, workers: int = 1) -> Evaluation:
+             overwrite: bool = False, skeletons_path=None, workers: int = 1,
+             canes: bool = False) -> Evaluation:
     """Run and score every method on every selected scan; optionally write overlays.
 
     `poses`: the cameras skeletons are rendered with: "refined" (the clouds file's, which
@@ -88,6 +90,8 @@ def evaluate(dataset_path, clouds_path, methods: Sequence[str] = DEFAULT_METHODS
     `out_dir`: every output there (tables, figure, overlays of the chosen scans and
     methods) is refused before any work if it exists, unless `overwrite`.
     Scans run in `workers` processes (`vinedata.parallel.map_jobs`).
+    `canes`: also score the per-cane model (`skeleton.canes`, spur rule) of every method's
+    skeleton against the true canes (synthetic scans): columns `cane_*`.
     """
     from vinedata.atomic import check_outputs
     from vinedata.clouds.file import cloud_scan_ids
@@ -143,7 +147,8 @@ def evaluate(dataset_path, clouds_path, methods: Sequence[str] = DEFAULT_METHODS
                     None if masks_path is None else str(masks_path), tuple(mask_classes), poses,
                     None if skeletons_path is None else str(skeletons_path),
                     tuple(m for m in methods if m in stored.get(sid, ())),
-                    None if overlay_dir is None else str(overlay_dir), n_overlays, overwrite)
+                    None if overlay_dir is None else str(overlay_dir), n_overlays, overwrite,
+                    canes)
             for sid in chosen]
     rows, images, overlays = [], [], []
     for r, im, ov in progress(map_jobs(evaluate_scan, jobs, workers), total=len(jobs),
@@ -178,6 +183,7 @@ class ScanJob:
     overlay_dir: str | None
     n_overlays: int
     overwrite: bool
+    canes: bool = False
 
 
 def evaluate_scan(job: ScanJob) -> tuple[list[dict], list[dict], list[str]]:
@@ -191,6 +197,7 @@ def evaluate_scan(job: ScanJob) -> tuple[list[dict], list[dict], list[str]]:
         scan = ds.scan(sid)
         cloud = load_scan_cloud(job.clouds, sid)
         points = _skeleton_input(cloud)
+        point_classes = cloud.classes[np.isin(cloud.classes, (F.CANE, F.CORDON))]
         views = list(scan_views(scan, poses=_poses(scan, cloud, job.poses), masks_path=job.masks,
                                 mask_classes=job.mask_classes,
                                 with_images=job.overlay_dir is not None))
@@ -219,12 +226,32 @@ def evaluate_scan(job: ScanJob) -> tuple[list[dict], list[dict], list[str]]:
         if truth is not None:
             row.update(ground_truth_metrics(skel, truth, cloud=points,
                                             edge_class=truth_arrays.get("edge_class")).as_dict())
+            if job.canes and m != TRUTH:
+                row.update(_cane_columns(skel, points, point_classes, truth_arrays))
         rows.append(row)
         images.extend({"scan": sid, "method": m, **r} for r in rep.per_image)
         if job.overlay_dir is not None:
             overlays.extend(_write_overlays(Path(job.overlay_dir), sid, m, skel, views,
                                             job.n_overlays, job.overwrite))
     return rows, images, overlays
+
+
+CANE_KEYS = ("f1", "precision", "recall", "attribution_accuracy", "median_length_error",
+             "median_diameter_error_mm", "median_cut_error_m", "cut_recall", "n_pred", "n_true",
+             "n_matched", "seconds")
+
+
+def _cane_columns(skel: Skeleton, points, classes, truth_arrays) -> dict:
+    """The per-cane model's scores as `cane_*` columns (NaN where no model could be made)."""
+    from skeleton.canes.decompose import CaneError
+    from skeleton.canes.truth import score_canes
+
+    try:
+        scores, _ = score_canes(skel, points, classes, truth_arrays)
+    except CaneError as e:
+        warnings.warn(f"cane model: {e}", stacklevel=2)
+        return {f"cane_{k}": math.nan for k in CANE_KEYS}
+    return {f"cane_{k}": scores[k] for k in CANE_KEYS}
 
 
 POSE_SOURCES = ("refined", "initial", "truth")
@@ -265,7 +292,9 @@ def _write_overlays(folder: Path, sid: str, method: str, skel: Skeleton, views, 
 _MEAN_KEYS = ("iou", "mean_image_iou", "clusters", "true_clusters", "precision", "recall", "f1",
               "radius_auc", "median_radius_error_mm", "junction_recall", "junction_precision",
               "radius_bias_cane_mm", "radius_bias_cordon_mm", "median_radius_mm", "segments",
-              "seconds")
+              "seconds", "cane_f1", "cane_precision", "cane_recall", "cane_attribution_accuracy",
+              "cane_median_length_error", "cane_median_diameter_error_mm", "cane_median_cut_error_m",
+              "cane_cut_recall", "cane_seconds")
 
 
 def summarize(rows: list[dict], methods: Sequence[str]) -> dict[str, dict]:
@@ -287,7 +316,10 @@ _TABLE_COLUMNS = (("iou", "IoU", "{:.3f}"), ("clusters", "clusters", "{:.1f}"),
                   ("precision", "P", "{:.3f}"), ("recall", "R", "{:.3f}"),
                   ("radius_auc", "r-AUC", "{:.3f}"), ("median_radius_error_mm", "r err mm", "{:.2f}"),
                   ("junction_recall", "junct. R", "{:.2f}"), ("junction_precision", "junct. P", "{:.2f}"),
-                  ("radius_bias_cordon_mm", "cordon r bias mm", "{:+.1f}"), ("seconds", "s", "{:.2f}"))
+                  ("radius_bias_cordon_mm", "cordon r bias mm", "{:+.1f}"),
+                  ("cane_f1", "cane F1", "{:.3f}"), ("cane_attribution_accuracy", "attrib.", "{:.3f}"),
+                  ("cane_median_length_error", "len err", "{:.1%}"),
+                  ("cane_median_cut_error_m", "cut err m", "{:.3f}"), ("seconds", "s", "{:.2f}"))
 
 
 def _fmt(fmt: str, v) -> str:

@@ -66,8 +66,17 @@ def _pruning_weight(s: dict) -> None:
     print(f"  clouds: {s['clouds']}; skeletons: {s['skeletons'] or 'none'}")
 
 
+def _canes(s: dict) -> None:
+    print(f"  scans: {s['n_scans']} (method {s['method']} of {s['skeletons']})"
+          + (f"; {len(s['failed'])} failed: {', '.join(s['failed'])}" if s["failed"] else ""))
+    for sc in s["scans"]:
+        print(f"  {sc['scan_id']}: {sc['own_canes']} canes of this vine, {sc['neighbour_canes']} "
+              f"of neighbours; {sc['cuts']} cuts, {sc['kept_nodes']} nodes kept")
+
+
 PRINTERS = {F.KIND_DATASET: _dataset, F.KIND_MASKS: _masks, F.KIND_CLOUDS: _clouds,
-            F.KIND_SKELETONS: _skeletons, F.KIND_PRUNING_WEIGHT: _pruning_weight}
+            F.KIND_SKELETONS: _skeletons, F.KIND_PRUNING_WEIGHT: _pruning_weight,
+            F.KIND_CANES: _canes}
 
 
 def run(args: argparse.Namespace) -> int:

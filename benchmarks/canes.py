@@ -1,0 +1,186 @@
+"""The per-cane model against truth, per input row, in one run (issue 16).
+
+    .venv/bin/python benchmarks/canes.py [--work DIR] [--preset small] [--scans 12]
+        [--seed 4242] [--rows realistic,depth,oracle] [--folds 100] [--workers 2]
+        [--json OUT.json]
+
+Rows (what the clouds and skeletons were built from, as in benchmarks/realistic.py):
+
+    realistic   estimated depth + predicted masks (shipped UNet) + measured pole distance
+    depth       estimated depth + true labels
+    oracle      true depth + true labels (an oracle ablation: the skeleton at its best)
+
+Per row, over every scan: cane instance precision / recall / F1 (a predicted cane
+matches a true one when >= 50 % of its length lies within 1 cm of it, one to one),
+attribution accuracy (this vine / neighbours) of matched canes, median length error
+against the observed and against the full true length, median diameter error, and the
+median cut-point error of the spur rule (2 nodes) and of the "30 + 10" balanced rule with
+each vine's predicted pruning weight (the five-feature model's mean out-of-split
+prediction), each against the same rule applied to the true canes; seconds per scan of
+the cane model on top of the skeleton.
+
+Vigor: the five-feature model against the same five plus the attributed-cane feature
+(`skeleton.canes.vigor.pruned_cane_volume_m3`: Σ π r² L over this vine's canes beyond the
+spur rule's cuts) on the same `--folds` random 70/30 splits: mean test R² of each, the
+per-split difference (mean ± std) and the pooled R².
+
+Files: `--work DIR` holds (or receives) synth.h5, masks.h5, clouds_<row>.h5 and
+skeletons_<row>.h5; files already there are reused (benchmarks/realistic.py --keep DIR
+writes the same names).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from vinedata import format as F  # noqa: E402
+
+ROWS = {"realistic": dict(disparity="stored", masks=True, pole="measured"),
+        "depth": dict(disparity="stored", masks=False, pole="truth"),
+        "oracle": dict(disparity="truth", masks=False, pole="truth")}
+
+
+def vine(*argv) -> str:
+    from vine.cli import main
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = main([str(a) for a in argv])
+    if rc:
+        raise SystemExit(f"vine {' '.join(map(str, argv))}: exit {rc}")
+    return buf.getvalue()
+
+
+def ensure_inputs(work: Path, rows, preset: str, scans: int, seed: int, workers: int) -> None:
+    from vinedata.clouds.fusion import build_clouds
+
+    dataset, masks = work / "synth.h5", work / "masks.h5"
+    if not dataset.exists():
+        vine("data", "synth", dataset, "--scans", scans, "--seed", seed, "--preset", preset,
+             "--workers", workers)
+    if any(ROWS[r]["masks"] for r in rows) and not masks.exists():
+        vine("train", "predict", "--ckpt_path", "unet-synth", "--data.path", dataset,
+             "--out", masks)
+    for r in rows:
+        spec = ROWS[r]
+        clouds, skels = work / f"clouds_{r}.h5", work / f"skeletons_{r}.h5"
+        if not clouds.exists():
+            build_clouds(dataset, clouds, masks=masks if spec["masks"] else None,
+                         workers=workers, progress=False, disparity=spec["disparity"],
+                         labels="labels" if spec["masks"] else "truth")
+        if not skels.exists():
+            vine("skeleton", "batch", clouds, skels, "--method", "graph", "--workers", workers)
+
+
+def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
+    from skeleton.canes import BalancedRule, CaneModel, SpurRule
+    from skeleton.canes.truth import score_canes, summarize_cane_metrics
+    from skeleton.canes.vigor import pruned_cane_volume_m3
+    from skeleton.io import load_batch_skeleton
+    from skeleton.vigor.features import feature_table
+    from skeleton.vigor.model import evaluate_splits
+    from vinedata.clouds.file import load_scan_cloud
+    from vinedata.store import VineFile
+
+    spec = ROWS[row]
+    dataset, clouds, skels = work / "synth.h5", work / f"clouds_{row}.h5", work / f"skeletons_{row}.h5"
+    table = feature_table(dataset, clouds, skels, work / "masks.h5" if spec["masks"] else None,
+                          "graph", workers=workers, pole=spec["pole"])
+    y = table.y
+    pred = evaluate_splits(table.X, y, folds, 0.3, seed).oof_mean if folds else np.full(len(y), np.nan)
+    predicted = dict(zip(table.scan_ids, pred))
+    model = CaneModel()
+    spur, balanced = SpurRule(), BalancedRule()
+    spur_rows, bal_rows, feat = [], [], {}
+    with VineFile(dataset) as vf:
+        for sid in table.scan_ids:
+            truth = vf.scan(sid).truth_skeleton()
+            cloud = load_scan_cloud(clouds, sid)
+            keep = np.isin(cloud.classes, (F.CANE, F.CORDON))
+            pts, cls = np.asarray(cloud.points[keep], np.float64), cloud.classes[keep]
+            sk = load_batch_skeleton(skels, sid, "graph")
+            s, vc = score_canes(sk, pts, cls, truth, model, spur, scan_id=sid)
+            spur_rows.append({"scan": sid, **s})
+            feat[sid] = pruned_cane_volume_m3(vc)
+            if np.isfinite(predicted[sid]):
+                b, _ = score_canes(sk, pts, cls, truth, model, balanced,
+                                   max(float(predicted[sid]), 0.0), scan_id=sid)
+                bal_rows.append(b)
+    out = {"row": row, "scans": len(spur_rows),
+           "canes": summarize_cane_metrics(spur_rows),
+           "seconds_per_scan": float(np.mean([r["seconds"] for r in spur_rows])),
+           "seconds_per_scan_max": float(np.max([r["seconds"] for r in spur_rows])),
+           "balanced_median_cut_error_m": summarize_cane_metrics(bal_rows).get("median_cut_error_m")
+           if bal_rows else None,
+           "per_scan": spur_rows}
+    if folds:
+        x6 = np.column_stack([table.X, [feat[s] for s in table.scan_ids]])
+        sc = evaluate_splits({"five": table.X, "five + attributed canes": x6,
+                              "attributed canes alone": x6[:, -1:],
+                              "cane voxels alone": table.X[:, :1]}, y, folds, 0.3, seed)
+        d = sc["five + attributed canes"].r2 - sc["five"].r2
+        out["vigor"] = {k: v.summary() for k, v in sc.items()}
+        out["vigor"]["r2_gain_mean"] = float(d.mean())
+        out["vigor"]["r2_gain_std"] = float(d.std())
+        out["vigor"]["r2_gain_splits_positive"] = float(np.mean(d > 0))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--work", help="folder of the input files (made when missing)")
+    ap.add_argument("--preset", default="small")
+    ap.add_argument("--scans", type=int, default=12)
+    ap.add_argument("--seed", type=int, default=4242)
+    ap.add_argument("--rows", default=",".join(ROWS))
+    ap.add_argument("--folds", type=int, default=100)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json")
+    a = ap.parse_args(argv)
+    rows = [r.strip() for r in a.rows.split(",") if r.strip()]
+    bad = [r for r in rows if r not in ROWS]
+    if bad:
+        ap.error(f"unknown row(s) {bad}; choose from {', '.join(ROWS)}")
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(a.work) if a.work else Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        ensure_inputs(work, rows, a.preset, a.scans, a.seed, a.workers)
+        print(f"inputs ready in {time.perf_counter() - t0:.0f} s ({work})", file=sys.stderr)
+        res = {r: run_row(work, r, a.folds, a.seed, a.workers) for r in rows}
+    head = ("| row | scans | cane P | cane R | cane F1 | attribution | length err (seen) | "
+            "length err (full) | diameter err mm | spur cut err cm | cut recall | "
+            "balanced cut err cm | s/scan | vigor R² five | five + canes | gain (mean ± std) | "
+            "canes alone | cane voxels alone |")
+    print(head)
+    print("|" + " --- |" * (head.count("|") - 1))
+    for r, v in res.items():
+        c, g = v["canes"], v.get("vigor")
+        bal = v["balanced_median_cut_error_m"]
+        label = r + (" (oracle ablation)" if r == "oracle" else "")
+        print(f"| {label} | {v['scans']} | {c['precision']:.3f} | {c['recall']:.3f} | {c['f1']:.3f} | "
+              f"{c['attribution_accuracy']:.3f} | {c['median_length_error']:.1%} | "
+              f"{c['median_length_error_full']:.1%} | {c['median_diameter_error_mm']:.2f} | "
+              f"{c['median_cut_error_m'] * 100:.1f} | {c['cut_recall']:.2f} | "
+              f"{'-' if bal is None else f'{bal * 100:.1f}'} | {v['seconds_per_scan']:.2f} | "
+              + (f"{g['five']['r2_mean']:.3f} | {g['five + attributed canes']['r2_mean']:.3f} | "
+                 f"{g['r2_gain_mean']:+.3f} ± {g['r2_gain_std']:.3f} | "
+                 f"{g['attributed canes alone']['r2_mean']:.3f} | "
+                 f"{g['cane voxels alone']['r2_mean']:.3f} |" if g else "- | - | - | - | - |"))
+    if a.json:
+        Path(a.json).write_text(F.encode_json(res, strict=True, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,407 @@
+"""The per-cane model (`skeleton.canes`) and `vine skeleton canes`, on a constructed vine.
+
+The vine: a trunk beside the post (x = 0.05) and two cordon arms along the wire at
+z = 1.7; four canes of this vine (one of them with a lateral, two crossing each other at
+a shared node, one with a 4 cm gap where it was occluded); on the right a neighbour's arm
+(from x = 1.35 outwards, after a 35 cm gap) with one cane. Every answer is known from
+the construction.
+"""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from skeleton.canes import BalancedRule, CaneError, CaneModel, SpurRule, make_rule
+from skeleton.canes.decompose import edge_classes
+from skeleton.canes.io import open_canes, read_scan_canes
+from skeleton.canes.rules import KG_PER_LB, balanced_nodes
+from skeleton.canes.truth import cane_metrics, true_canes
+from skeleton.canes.vigor import pruned_cane_volume_m3
+from skeleton.model import Skeleton
+from vine.cli import main as vine
+from vinedata import format as F
+from vinedata.errors import VineError
+from vinedata.validate import validate
+
+STEP = 0.02
+
+
+class Builder:
+    """Paths of nodes sharing indices where they join, with per-edge truth labels."""
+
+    def __init__(self):
+        self.nodes, self.edges, self.radius = [], [], []
+        self.cls, self.cid, self.voff = [], [], []
+
+    def path(self, pts, r, cls, cid, voff=0, start=None) -> list[int]:
+        idx = []
+        for k, p in enumerate(pts):
+            if k == 0 and start is not None:
+                idx.append(start)
+                continue
+            self.nodes.append(np.asarray(p, float))
+            idx.append(len(self.nodes) - 1)
+        for a, b in zip(idx[:-1], idx[1:]):
+            self.edges.append((a, b))
+            self.radius.append(r)
+            self.cls.append(cls)
+            self.cid.append(cid)
+            self.voff.append(voff)
+        return idx
+
+    def skeleton(self) -> Skeleton:
+        return Skeleton.from_graph(np.array(self.nodes), np.array(self.edges), np.array(self.radius))
+
+    def truth(self) -> dict:
+        n = len(self.edges)
+        return {"nodes": np.array(self.nodes), "edges": np.array(self.edges, np.int64),
+                "radius": np.array(self.radius), "edge_class": np.array(self.cls, np.uint8),
+                "cane_age": np.where(np.array(self.cls) == F.CANE, 1, 4).astype(np.int8),
+                "cane_id": np.array(self.cid, np.int32), "vine_offset": np.array(self.voff, np.int8)[:n]}
+
+
+def line(a, b, step=STEP):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
+    return a + np.linspace(0, 1, n)[:, None] * (b - a)
+
+
+def arm_index(idx, pts, x):
+    return idx[int(np.argmin(np.abs(pts[:, 0] - x)))]
+
+
+def on_arm(pts, x):
+    """The arm's node nearest x (canes start on a node of the cordon)."""
+    return pts[int(np.argmin(np.abs(pts[:, 0] - x)))]
+
+
+def build_vine(gap: bool = True):
+    """The constructed vine; returns (builder, dict of named cane polylines as built)."""
+    b = Builder()
+    trunk = line([0.05, 0, 0.0], [0.05, 0, 1.7], 0.05)
+    ti = b.path(trunk, 0.03, F.CORDON, 1)
+    left = line([0.05, 0, 1.7], [-1.0, 0, 1.7])
+    li = b.path(left, 0.02, F.CORDON, 2, start=ti[-1])
+    right = line([0.05, 0, 1.7], [1.0, 0, 1.7])
+    ri = b.path(right, 0.02, F.CORDON, 3, start=ti[-1])
+    nb = line([2.4, 0, 1.7], [1.35, 0, 1.7])
+    ni = b.path(nb, 0.02, F.CORDON, 4, voff=1)
+    canes = {}
+    # A: up and outwards on the left, with a lateral D from 40 cm along it
+    a = line(on_arm(left, -0.5), [-0.8, -0.1, 2.5])
+    ai = b.path(a, 0.0045, F.CANE, 10, start=arm_index(li, left, -0.5))
+    canes["A"] = a
+    k = int(0.4 / np.linalg.norm(a[1] - a[0]))
+    d = line(a[k], a[k] + [0.25, -0.1, 0.05])
+    b.path(d, 0.003, F.CANE, 10, start=ai[k])
+    canes["D"] = d
+    # B and C cross at a shared node 30 cm up
+    x = np.array([0.55, -0.15, 2.0])
+    b0, c0 = on_arm(right, 0.4), on_arm(right, 0.7)
+    bpts = np.r_[line(b0, x), line(x, x + (x - b0))[1:]]
+    bi = b.path(bpts, 0.004, F.CANE, 11, start=arm_index(ri, right, 0.4))
+    canes["B"] = bpts
+    cpts0 = line(c0, x)
+    ci = b.path(cpts0, 0.0035, F.CANE, 12, start=arm_index(ri, right, 0.7))
+    xi = bi[len(line(b0, x)) - 1]
+    assert ci[-1] != xi
+    # C's far half starts at the crossing node (shared), straight on
+    cpts1 = line(x, x + (x - c0))
+    b.path(cpts1, 0.0035, F.CANE, 12, start=xi)
+    canes["C"] = np.r_[cpts0, cpts1[1:]]
+    # E: straight up and out from x = -0.2, occluded for 4 cm on the way
+    e = line(on_arm(left, -0.2), [-0.2, -0.3, 2.4])
+    canes["E"] = e
+    if gap:
+        s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(e, axis=0), axis=1))])
+        lo = int(np.searchsorted(s, 0.30))
+        hi = int(np.searchsorted(s, 0.34))
+        b.path(e[:lo + 1], 0.0042, F.CANE, 13, start=arm_index(li, left, -0.2))
+        b.path(e[hi:], 0.0042, F.CANE, 13)
+    else:
+        b.path(e, 0.0042, F.CANE, 13, start=arm_index(li, left, -0.2))
+    # N: the neighbour's cane, leaning towards this vine
+    npts = line(on_arm(nb, 1.7), [1.3, -0.2, 2.3])
+    b.path(npts, 0.004, F.CANE, 14, voff=1, start=arm_index(ni, nb, 1.7))
+    canes["N"] = npts
+    return b, canes, (ci, xi)
+
+
+def merged_vine(gap=True):
+    """The vine with C's first half ending on the crossing node (a 4-way junction)."""
+    b, canes, (ci, xi) = build_vine(gap)
+    last = ci[-1]
+    # C's first half ends at `last`, which sits on the crossing point: fuse it with xi
+    b.edges = [(xi if u == last else u, xi if v == last else v) for u, v in b.edges]
+    return b, canes
+
+
+@pytest.fixture(scope="module")
+def vine_model():
+    b, canes = merged_vine()
+    sk = b.skeleton()
+    return sk, canes, CaneModel().run(sk, scan_id="v")
+
+
+def nearest(vc, pts):
+    """The cane whose polyline runs closest along `pts` (mean distance)."""
+    def cost(c):
+        d = np.linalg.norm(pts[:, None] - c.polyline[None], axis=2).min(axis=1)
+        return d.mean()
+    return min(vc.canes, key=cost)
+
+
+def test_edge_classes_from_thickness_and_from_labels(vine_model):
+    sk, _, _ = vine_model
+    geo = edge_classes(sk)
+    assert set(np.unique(geo[sk.radius >= 0.02])) == {F.CORDON}
+    assert set(np.unique(geo[sk.radius < 0.005])) == {F.CANE}
+    # labelled points around every edge outvote thickness: label them all cane
+    mid = 0.5 * (sk.nodes[sk.edges[:, 0]] + sk.nodes[sk.edges[:, 1]])
+    lab = edge_classes(sk, mid, np.full(len(mid), F.CANE, np.uint8))
+    assert (lab == F.CANE).all()
+
+
+def test_canes_found_with_parents_sources_and_lengths(vine_model):
+    sk, canes, vc = vine_model
+    assert len(vc.canes) == 6, [(c.id, c.parent, round(c.length_m, 2)) for c in vc.canes]
+    got = {k: nearest(vc, v) for k, v in canes.items()}
+    assert len({c.id for c in got.values()}) == 6
+    assert got["D"].parent == got["A"].id and got["A"].parent is None
+    assert all(got[k].attached for k in "ABCEN")
+    assert got["N"].source_vine == 1
+    assert all(got[k].source_vine == 0 for k in "ABCDE")
+    lo, hi = vc.cordon_extent_x
+    # right: the cordon ends at the gap before the neighbour's arm; left: no neighbour is
+    # seen, so half a vine spacing from the trunk
+    assert hi == pytest.approx(1.0, abs=0.011) and lo == pytest.approx(0.05 - 2.44 / 2)
+    assert vc.trunk_x_m == pytest.approx(0.05)
+    for k in "ABCEN":  # canes start on the cordon's axis: lengths as built (E across its gap)
+        true_len = np.linalg.norm(np.diff(canes[k], axis=0), axis=1).sum()
+        assert got[k].length_m == pytest.approx(true_len, abs=0.01), k
+        assert np.linalg.norm(got[k].tip - canes[k][-1]) < 0.01, k
+    assert got["A"].n_nodes == int(got["A"].length_m / 0.10)
+    assert got["B"].mean_diameter_m == pytest.approx(0.008)
+
+
+def test_crossing_canes_go_straight_on(vine_model):
+    _, canes, vc = vine_model
+    for k in "BC":
+        c = nearest(vc, canes[k])
+        assert np.linalg.norm(c.base - canes[k][0]) < 1e-6
+        assert np.linalg.norm(c.tip - canes[k][-1]) < 1e-6
+
+
+def test_spur_rule_cuts_two_nodes_up_perpendicular_from_the_camera_side(vine_model):
+    _, canes, vc = vine_model
+    cut = SpurRule(nodes=2).apply(vc)
+    by_cane = {c.cane: c for c in cut.cuts}
+    own_roots = [c for c in vc.canes if c.source_vine == 0 and c.parent is None]
+    assert set(by_cane) >= {c.id for c in own_roots}
+    a = nearest(vc, canes["A"])
+    p = by_cane[a.id]
+    assert p.s_m == pytest.approx(2 * 0.10 + 0.02)
+    pos, t = a.point_at(0.22)
+    np.testing.assert_allclose(p.position, pos)
+    assert abs(p.approach @ t) < 1e-9 and p.approach[1] > 0 and p.reachable
+    assert p.keep_nodes == 2
+    # the lateral starts 40 cm up, beyond the cut: it falls with the cane, no cut of its own
+    assert nearest(vc, canes["D"]).id not in by_cane
+    assert nearest(vc, canes["N"]).id not in by_cane  # the neighbour's cane is not ours to cut
+
+
+def test_balanced_rule_30_plus_10():
+    assert balanced_nodes(1 * KG_PER_LB) == 30
+    assert balanced_nodes(3 * KG_PER_LB) == 50  # the extension's three-pound example
+    assert balanced_nodes(0.5 * KG_PER_LB) == 30
+
+
+def test_balanced_rule_keeps_the_budget_on_the_thickest_canes(vine_model):
+    _, canes, vc = vine_model
+    rule = BalancedRule(first_pound_nodes=12, per_pound_nodes=0, nodes_per_cane=5)
+    out = rule.apply(vc, pruning_weight_kg=0.4)
+    keep = {c.cane: c.keep_nodes for c in out.cuts}
+    order = [nearest(vc, canes[k]).id for k in "AEBC"]  # base radius 4.5, 4.2, 4.0, 3.5 mm
+    assert [keep[i] for i in order] == [5, 5, 2, 0]
+    assert out.rule["node_budget"] == 12 and out.rule["kept_nodes"] == 12
+    removed = next(c for c in out.cuts if c.cane == order[-1])
+    assert removed.s_m == pytest.approx(0.01)
+    with pytest.raises(VineError, match="predicted pruning weight"):
+        rule.apply(vc, None)
+
+
+@pytest.mark.parametrize("name, params, match", [
+    ("spur", {"nodes": 0}, "nodes must be an integer"),
+    ("spur", {"nodes": 2.5}, "nodes must be an integer"),
+    ("balanced", {"nodes_per_cane": -1}, "nodes_per_cane"),
+    ("spur", {"above_node_m": 0.5}, "above_node_m"),
+    ("pinch", {}, "unknown pruning rule"),
+    ("spur", {"knots": 2}, "unexpected keyword"),
+])
+def test_rule_parameters_out_of_range(name, params, match):
+    with pytest.raises(VineError, match=match):
+        make_rule(name, **params)
+
+
+def test_model_parameters_out_of_range():
+    with pytest.raises(VineError, match="internode_m"):
+        CaneModel(internode_m=0.0)
+    with pytest.raises(VineError, match="max_turn_deg"):
+        CaneModel(max_turn_deg=True)
+
+
+def test_no_cordon_and_no_branching_are_one_clear_error():
+    b = Builder()
+    b.path(line([0, 0, 1], [0, 0, 2]), 0.004, F.CANE, 1)
+    with pytest.raises(CaneError, match="no branching"):
+        CaneModel().run(b.skeleton())
+    b.path(line([0, 0, 1.5], [0.3, 0, 1.8]), 0.004, F.CANE, 2, start=25)
+    with pytest.raises(CaneError, match="no cordon found"):
+        CaneModel().run(b.skeleton())
+
+
+def test_against_truth_perfect_and_missing_one():
+    b, _ = merged_vine(gap=False)
+    truth = b.truth()
+    tc, seen = true_canes(truth, 0.10)
+    assert len(tc.canes) == 6  # A, its lateral D, B, C, E, N
+    assert sum(c.parent is not None for c in tc.canes) == 1
+    sk = b.skeleton()
+    rule = SpurRule()
+    vc = rule.apply(CaneModel().run(sk, scan_id="v"))
+    m = cane_metrics(vc, rule.apply(tc), seen)
+    assert (m.precision, m.recall, m.f1, m.attribution_accuracy) == (1.0, 1.0, 1.0, 1.0)
+    assert m.median_length_error < 1e-9 and m.median_cut_error_m < 1e-9 and m.cut_recall == 1.0
+    import dataclasses
+
+    fewer = dataclasses.replace(vc, canes=vc.canes[1:])
+    m2 = cane_metrics(fewer, rule.apply(tc), seen)
+    assert m2.precision == 1.0 and m2.recall == pytest.approx(5 / 6)
+
+
+def test_pruned_volume_counts_only_this_vines_cut_wood(vine_model):
+    _, canes, vc = vine_model
+    cut = SpurRule().apply(vc)
+    want = 0.0
+    for c in cut.canes:
+        if c.source_vine != 0:
+            continue
+        s = next((p.s_m for p in cut.cuts if p.cane == c.id), None)
+        if s is not None:
+            want += np.pi * np.sum(c.radius ** 2 * np.clip(
+                np.cumsum(c.segment_lengths) - s, 0, c.segment_lengths))
+        elif c.parent is not None:
+            want += np.pi * np.sum(c.radius ** 2 * c.segment_lengths)
+    assert pruned_cane_volume_m3(cut) == pytest.approx(want)
+    assert 0 < want < sum(np.pi * np.sum(c.radius ** 2 * c.segment_lengths) for c in cut.canes)
+
+
+# ---- the command ----------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def skeletons_h5(tmp_path_factory):
+    """A skeletons file of two scans: the vine, and a bare cane with no cordon."""
+    from skeleton.io import KIND, write_skeleton_group
+    from vinedata.store import write_root_attrs
+
+    path = tmp_path_factory.mktemp("skel") / "skeletons.h5"
+    b, _ = merged_vine()
+    bare = Builder()
+    bi = bare.path(line([0, 0, 1], [0, 0, 2]), 0.004, F.CANE, 1)
+    bare.path(line([0, 0, 1.5], [0.3, 0, 1.8]), 0.004, F.CANE, 2, start=bi[25])
+    with h5py.File(path, "w") as f:
+        write_root_attrs(f, source="synthetic", params={}, created_by="test",
+                         extra={F.A_KIND: KIND, F.A_DATASET: "none.h5", F.A_DATASET_SHA256: "",
+                                F.A_CLOUDS: "", F.A_CLOUDS_SHA256: ""})
+        write_skeleton_group(f, "scan000", "graph", b.skeleton())
+        write_skeleton_group(f, "scan001", "graph", bare.skeleton())
+    return path
+
+
+def test_cli_writes_h5_and_json_and_reports_the_bad_scan(skeletons_h5, tmp_path, capsys):
+    out = tmp_path / "canes.h5"
+    figs = tmp_path / "figs"
+    assert vine(["skeleton", "canes", str(skeletons_h5), str(out), "--figures", str(figs)]) == 0
+    cap = capsys.readouterr()
+    err = [x for x in cap.err.splitlines() if "scan001" in x]
+    assert len(err) == 1 and "no cordon found" in err[0]
+    assert validate(out) == []
+    with open_canes(out) as f:
+        back = read_scan_canes(f, "scan000")
+        assert "scan001" not in f[F.SCANS]
+        assert json.loads(f.attrs[F.A_FAILED]) == {"scan001": err[0].split("scan001: ")[1]}
+    direct = SpurRule().apply(CaneModel().run(_load(skeletons_h5, "scan000")))
+    assert len(back.canes) == len(direct.canes) == 6
+    np.testing.assert_allclose([c.length_m for c in back.canes], [c.length_m for c in direct.canes])
+    np.testing.assert_allclose([c.position for c in back.cuts], [c.position for c in direct.cuts])
+    assert (figs / "scan000_canes.png").stat().st_size > 10_000
+    # JSON for one scan, printed
+    js = tmp_path / "canes.json"
+    assert vine(["skeleton", "canes", str(skeletons_h5), str(js), "--scans", "scan000",
+                 "--rule", "balanced", "--pruning-weight-kg", "0.9", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    model = doc["models"][0]
+    assert model["schema"] == "vineskel.canes" and model["rule"]["node_budget"] == 40
+    assert {"id", "parent", "attached", "source_vine", "base", "tip", "polyline", "length_m",
+            "base_diameter_m", "mean_diameter_m", "nodes"} <= set(model["canes"][0])
+    filed = json.loads(js.read_text())
+    assert [s["scan"] for s in filed["scans"]] == ["scan000"]
+
+
+def _load(path, sid):
+    from skeleton.io import load_batch_skeleton
+
+    return load_batch_skeleton(path, sid, "graph")
+
+
+def test_cli_strict_fails_and_writes_nothing(skeletons_h5, tmp_path, capsys):
+    out = tmp_path / "canes.h5"
+    assert vine(["skeleton", "canes", str(skeletons_h5), str(out), "--strict"]) != 0
+    assert not out.exists()
+    assert "failed (--strict)" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra, match", [
+    (["--nodes", "0"], "nodes must be an integer"),
+    (["--rule", "balanced"], "needs --pruning-weights"),
+    (["--internode-m", "-1"], "internode_m"),
+])
+def test_cli_bad_parameters_one_line(skeletons_h5, tmp_path, capsys, extra, match):
+    assert vine(["skeleton", "canes", str(skeletons_h5), str(tmp_path / "c.h5"), *extra]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and match in err[0]
+
+
+def test_cli_pruning_weights_file_and_missing_vine(skeletons_h5, tmp_path, capsys):
+    csv = tmp_path / "pw.csv"
+    csv.write_text("scan,pruning_weight_kg\nscan000,1.3608\n")
+    out = tmp_path / "c.json"
+    assert vine(["skeleton", "canes", str(skeletons_h5), str(out), "--rule", "balanced",
+                 "--pruning-weights", str(csv)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["scans"][0]["rule"]["node_budget"] == 50
+    assert "no predicted pruning weight" in doc["failed"]["scan001"]
+    bad = tmp_path / "bad.csv"
+    bad.write_text("vine,kg\nscan000,1\n")
+    assert vine(["skeleton", "canes", str(skeletons_h5), str(tmp_path / "d.json"), "--rule",
+                 "balanced", "--pruning-weights", str(bad)]) != 0
+    assert "not a pruning-weight file" in capsys.readouterr().err
+
+
+def test_cli_keeps_existing_output_and_refuses_other_kinds(skeletons_h5, tmp_path, capsys):
+    out = tmp_path / "c.h5"
+    out.write_bytes(b"precious")
+    assert vine(["skeleton", "canes", str(skeletons_h5), str(out)]) != 0
+    assert out.read_bytes() == b"precious"
+    capsys.readouterr()
+    old = tmp_path / "old.h5"
+    with h5py.File(old, "w") as f:
+        f.attrs[F.A_FORMAT] = F.FORMAT
+        f.attrs[F.A_VERSION] = 0
+        f.attrs[F.A_KIND] = "skeletons"
+    assert vine(["skeleton", "canes", str(old), str(tmp_path / "x.h5")]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
