@@ -222,8 +222,9 @@ def drop_barbs(skel: Skeleton, cane: np.ndarray, bases: np.ndarray, barb_m: floa
 # ---- step 5: bases ------------------------------------------------------------------------
 def base_nodes(skel: Skeleton, cane: np.ndarray, cordon: np.ndarray, attach_m: float = 0.03,
                step_m: float = 0.01) -> np.ndarray:
-    """Cane nodes where canes start: shared with a cordon edge, or a cane end that lies
-    within `attach_m` of the cordon's surface (the skeleton did not join them)."""
+    """Cane nodes where canes start: shared with a cordon edge, or a cane end or junction
+    within `attach_m` of the cordon's surface (the skeleton did not join them; where canes
+    leave a spur together they meet a little above the wood)."""
     n = len(skel.nodes)
     on = np.zeros(n, bool)
     if not cordon.any() or not cane.any():
@@ -234,7 +235,7 @@ def base_nodes(skel: Skeleton, cane: np.ndarray, cordon: np.ndarray, attach_m: f
     cordon_nodes[skel.edges[cordon].ravel()] = True
     on |= cane_nodes & cordon_nodes
     deg = np.bincount(skel.edges[cane].ravel(), minlength=n)
-    ends = np.nonzero(cane_nodes & (deg == 1) & ~on)[0]
+    ends = np.nonzero(cane_nodes & (deg != 2) & ~on)[0]
     if len(ends):
         pts, sid = edge_samples(skel.nodes, skel.edges[cordon], step_m)
         d, j = cKDTree(pts).query(skel.nodes[ends])
