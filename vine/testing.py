@@ -233,6 +233,16 @@ CASES: list[tuple[str, list[str], str, list[str]]] = [
     ("skeleton show: unknown --method", ["skeleton", "show", "{skeletons}", "--method", "nope", "--out", "{out:v8.png}"], "nope", []),
     ("skeleton show: corrupt --cloud", ["skeleton", "show", "{good_npz}", "--cloud", "{corrupt_npy}", "--out", "{out:v9.png}"], "{corrupt_npy}", []),
     ("skeleton show: existing output, no --overwrite", ["skeleton", "show", "{good_npz}", "--out", "{exists:v.png}"], "{exists:v.png}", []),
+    # vine skeleton canes
+    ("skeleton canes: missing skeletons", ["skeleton", "canes", "{missing}", "{out:k1.h5}"], "{missing}", []),
+    ("skeleton canes: corrupt skeletons", ["skeleton", "canes", "{corrupt}", "{out:k2.h5}"], "{corrupt}", []),
+    ("skeleton canes: truncated .h5", ["skeleton", "canes", "{truncated}", "{out:k3.h5}"], "{truncated}", []),
+    ("skeleton canes: clouds .h5 as skeletons", ["skeleton", "canes", "{clouds}", "{out:k4.h5}"], "{clouds}", []),
+    ("skeleton canes: spur nodes out of range", ["skeleton", "canes", "{skeletons}", "{out:k5.h5}", "--nodes", "0"], "nodes", []),
+    ("skeleton canes: balanced without weights", ["skeleton", "canes", "{skeletons}", "{out:k6.h5}", "--rule", "balanced"], "--pruning-weights", []),
+    ("skeleton canes: malformed --pruning-weights", ["skeleton", "canes", "{skeletons}", "{out:k7.h5}", "--rule", "balanced", "--pruning-weights", "{txt}"], "{txt}", []),
+    ("skeleton canes: unknown output suffix", ["skeleton", "canes", "{skeletons}", "{out:k8.txt}"], "k8.txt", []),
+    ("skeleton canes: existing output, no --overwrite", ["skeleton", "canes", "{skeletons}", "{exists:k.h5}"], "{exists:k.h5}", []),
     # vine vigor evaluate
     ("vigor evaluate: missing dataset", ["vigor", "evaluate", "{missing}", "--clouds", "{clouds}"], "{missing}", []),
     ("vigor evaluate: corrupt clouds", ["vigor", "evaluate", "{synth}", "--clouds", "{corrupt}"], "{corrupt}", []),
