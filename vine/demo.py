@@ -91,7 +91,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "vineskel demo",
         f"The pipeline of Schneider et al. (3D skeletonization of complex grapevines) on "
         f"{args.scans} synthetic scans (preset {args.preset}, seed {args.seed}): stereo scans "
-        f"→ segmentation → fused clouds → skeletons → evaluation → pruning weight.")
+        f"→ segmentation → fused clouds → skeletons → evaluation → pruning weight → canes and "
+        f"cut points.")
     run = Runner(report, quiet_stdout=args.json)
     t_start = time.perf_counter()
 
@@ -178,11 +179,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     sec, ev = run("5. Skeleton evaluation", ["skeleton", "evaluate", data, clouds, *mask_args,
                                              "--skeletons", skels,
                                              "--methods", "graph,graph-paper,graph-nocycles,laplacian,adtree",
-                                             "--json", "--out", evaldir, "--overwrite"],
+                                             "--canes", "--json", "--out", evaldir, "--overwrite"],
                   parse_json=True)
     cols = {"iou": "reprojection IoU", "clusters": "clusters", "true_clusters": "true clusters",
             "f1": "GT F1 @1 cm", "precision": "GT precision", "recall": "GT recall",
             "median_radius_error_mm": "median radius error (mm)", "junction_recall": "junction recall",
+            "cane_f1": "cane F1", "cane_attribution_accuracy": "cane attribution",
             }
     sec.tables.append(Table([{"method": m, **{label: v.get(k, float("nan")) for k, label in cols.items()}}
                              for m, v in ev["summary"].items()],
@@ -218,6 +220,32 @@ def main(argv: Sequence[str] | None = None) -> int:
                         f"{max(1, round(0.3 * vg['n_vines']))} of them, so these R² values are "
                         "noise; run the demo with --scans 40 for a meaningful table.")
     _figures(sec, vigdir, out)
+
+    # the vigor model's prediction for each vine (from splits that held it out) sets how many
+    # nodes the balanced rule keeps: the pruning-weight estimate becomes cut points
+    src = vg["sources"].get("predicted") or next(iter(vg["sources"].values()))
+    weights = out / "predicted_pruning_weights.json"
+    from vinedata.atomic import atomic_path
+
+    with atomic_path(weights, overwrite=True) as tmp:
+        Path(tmp).write_text(json.dumps(src["predicted_kg"], indent=1, sort_keys=True) + "\n")
+    canes_dir = out / "figures" / "canes"
+    sec, cn = run("7. Canes and cut points", ["skeleton", "canes", skels, out / "canes.json",
+                                              "--rule", "balanced", "--pruning-weights", weights,
+                                              "--figures", canes_dir, "--json", "--overwrite"],
+                  parse_json=True)
+    sec.tables.append(Table([{"scan": r["scan"], "canes of this vine": r["own_canes"],
+                              "laterals": r["laterals"], "fragments": r["fragments"],
+                              "neighbours' canes": r["neighbour_canes"],
+                              "predicted pruning weight (kg)": src["predicted_kg"].get(r["scan"]),
+                              "cuts": r["cuts"], "nodes kept": r["kept_nodes"]}
+                             for r in cn["scans"]],
+                            caption='per-cane model and Concord\'s "30 + 10" balanced pruning '
+                                    "from each vine's predicted pruning weight (docs/canes.md); "
+                                    "canes.json is the robot's input"))
+    for png in sorted(canes_dir.glob("*_canes.png"))[:2]:
+        sec.figures.append((str(png.relative_to(out)), f"{png.stem.split('_')[0]}: canes by "
+                            "source vine, cut points (x: nodes kept, o: cane removed)"))
 
     seconds = time.perf_counter() - t_start
     report.intro += f" Total time {seconds:.0f} s."

@@ -705,7 +705,8 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
     links = pair_junctions(skel, brs, bases, max_turn_deg=p.max_turn_deg,
                            radius_weight_deg=p.radius_weight_deg, merge_m=p.merge_m)
     links = bridge_gaps(skel, brs, links, bases, bridge_m=p.bridge_m)
-    cordon_pts, _ = edge_samples(skel.nodes, skel.edges[cordon], 0.01)
+    cordon_pts, cordon_sid = edge_samples(skel.nodes, skel.edges[cordon], 0.01)
+    cordon_r = skel.radius[cordon][cordon_sid]
     traced = trace_canes(skel, brs, links, bases, cordon_pts)
     axis = cKDTree(cordon_pts) if len(cordon_pts) else None
     canes: list[Cane] = []
@@ -723,6 +724,15 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
         poly = skel.nodes[nodes]
         rad = np.asarray(rad, np.float64)
         edges = np.asarray(edges, np.int64)
+        if not attached and parent is None and axis is not None:
+            # a piece split off at a kink, or walked from a junction, may still end on the
+            # cordon: that end is its base
+            d, j = axis.query(poly[[0, -1]])
+            gap = d - cordon_r[j]
+            if min(gap) <= p.attach_m:
+                attached = True
+                if gap[1] < gap[0]:
+                    poly, rad, edges = poly[::-1], rad[::-1], edges[::-1]
         if attached and parent is None and axis is not None:
             # a cane starts on the cordon's axis (as the truth's do): the skeleton joins it
             # at the wood's surface or short of it
