@@ -159,7 +159,7 @@ def main(argv=None) -> int:
         print(f"inputs ready in {time.perf_counter() - t0:.0f} s ({work})", file=sys.stderr)
         res = {r: run_row(work, r, a.folds, a.seed, a.workers) for r in rows}
     head = ("| row | scans | cane P | cane R | cane F1 | attribution | length err (seen) | "
-            "length err (full) | diameter err mm | spur cut err cm | cut recall | "
+            "length err (full) | length err (attached) | diameter err mm | spur cut err cm | cut recall | "
             "balanced cut err cm | s/scan | vigor R² five | five + canes | gain (mean ± std) | "
             "canes alone | cane voxels alone |")
     print(head)
@@ -170,7 +170,8 @@ def main(argv=None) -> int:
         label = r + (" (oracle ablation)" if r == "oracle" else "")
         print(f"| {label} | {v['scans']} | {c['precision']:.3f} | {c['recall']:.3f} | {c['f1']:.3f} | "
               f"{c['attribution_accuracy']:.3f} | {c['median_length_error']:.1%} | "
-              f"{c['median_length_error_full']:.1%} | {c['median_diameter_error_mm']:.2f} | "
+              f"{c['median_length_error_full']:.1%} | {c['median_length_error_attached']:.1%} | "
+              f"{c['median_diameter_error_mm']:.2f} | "
               f"{c['median_cut_error_m'] * 100:.1f} | {c['cut_recall']:.2f} | "
               f"{'-' if bal is None else f'{bal * 100:.1f}'} | {v['seconds_per_scan']:.2f} | "
               + (f"{g['five']['r2_mean']:.3f} | {g['five + attributed canes']['r2_mean']:.3f} | "

@@ -11,7 +11,8 @@ and a cane tube whose `cane_id` an earlier tube already has is a lateral of that
   points around it, `skeleton.evaluate.samples.observed_edges`);
 - attribution accuracy: matched canes whose source vine is the true one;
 - length error: |L_pred - L_true| / L_true over matched canes, L_true the observed length
-  (what a camera can measure), and the same against the full true length;
+  (what a camera can measure), and the same against the full true length; also over the
+  matched canes found attached to the cordon (the ones a rule cuts);
 - diameter error: |d_pred - d_true| of the mean and of the base diameter (mm);
 - cut-point error: the same rule applied to the true canes; distance between the cut on a
   matched predicted cane and the cut on its true cane, where both have one.
@@ -119,6 +120,7 @@ class CaneMetrics:
     attribution_accuracy: float
     median_length_error: float  # relative, against the observed true length
     median_length_error_full: float  # relative, against the full true length
+    median_length_error_attached: float  # observed length, canes attached to the cordon
     median_diameter_error_mm: float
     median_base_diameter_error_mm: float
     n_cut_pairs: int
@@ -147,10 +149,11 @@ def cane_metrics(pred: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray,
     f1 = 2 * prec * rec / (prec + rec) if n_m else 0.0
     nan = float("nan")
     if not pairs:
-        return CaneMetrics(n_p, n_t, 0, prec, rec, f1, nan, nan, nan, nan, nan, 0, nan, nan)
+        return CaneMetrics(n_p, n_t, 0, prec, rec, f1, nan, nan, nan, nan, nan, nan, 0, nan, nan)
     attr = np.mean([P[p].source_vine == T[t].source_vine for p, t, _ in pairs])
     len_err = [abs(P[p].length_m - seen_len[t]) / max(seen_len[t], 1e-9) for p, t, _ in pairs]
     len_full = [abs(P[p].length_m - T[t].length_m) / T[t].length_m for p, t, _ in pairs]
+    len_att = [e for e, (p, _, _) in zip(len_err, pairs) if P[p].attached and P[p].parent is None]
     d_err = [abs(P[p].mean_diameter_m - T[t].mean_diameter_m) * 1e3 for p, t, _ in pairs]
     b_err = [abs(P[p].base_diameter_m() - T[t].base_diameter_m()) * 1e3 for p, t, _ in pairs]
     pcut = {c.cane: c for c in pred.cuts}
@@ -168,7 +171,8 @@ def cane_metrics(pred: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray,
             cut_err.append(float(np.linalg.norm(pc.position - tc.position)))
     return CaneMetrics(
         n_p, n_t, n_m, prec, rec, f1, float(attr), float(np.median(len_err)),
-        float(np.median(len_full)), float(np.median(d_err)), float(np.median(b_err)),
+        float(np.median(len_full)), float(np.median(len_att)) if len_att else nan,
+        float(np.median(d_err)), float(np.median(b_err)),
         n_both, float(np.median(cut_err)) if cut_err else nan,
         n_both / n_tcut if n_tcut else nan)
 
@@ -192,6 +196,7 @@ def summarize_cane_metrics(rows: list[dict]) -> dict:
             "attribution_accuracy": float(np.nansum([x["attribution_accuracy"] * x["n_matched"]
                                                      for x in rows]) / max(n_m, 1)),
             **{k: med(k) for k in ("median_length_error", "median_length_error_full",
+                                    "median_length_error_attached",
                                     "median_diameter_error_mm", "median_base_diameter_error_mm",
                                     "median_cut_error_m", "cut_recall")}}
 
