@@ -604,6 +604,24 @@ def split_kinks(nodes_xyz: np.ndarray, kink_deg: float = 60.0, reach_m: float = 
     return cuts
 
 
+def base_on_axis(poly: np.ndarray, axis: cKDTree, axis_pts: np.ndarray, reach_m: float = 0.04,
+                 back_m: float = 0.08, step_m: float = 0.002) -> np.ndarray:
+    """Where a cane meets the cordon's axis: its first `reach_m` followed back up to
+    `back_m` beyond its first point, to the axis point nearest that line (a cane leaves the
+    wood at a slant, so the foot of the perpendicular from its first point lies off its
+    base by up to the cordon's radius over the tangent of the angle)."""
+    acc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
+    k = int(np.clip(np.searchsorted(acc, reach_m), 1, len(poly) - 1))
+    d = poly[k] - poly[0]
+    n = np.linalg.norm(d)
+    if n < 1e-9:
+        return axis_pts[axis.query(poly[0])[1]]
+    t = np.arange(0.0, back_m + 1e-12, step_m)
+    ray = poly[0] - np.outer(t, d / n)
+    dist, j = axis.query(ray)
+    return axis_pts[j[int(np.argmin(dist))]]
+
+
 # ---- step 7: attribution ------------------------------------------------------------------
 def attribute(base: np.ndarray, extent: tuple[float, float], margin_m: float = 0.0) -> int:
     """This vine when the base lies within the cordon's extent along the row, else the side."""
@@ -735,10 +753,11 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
                     poly, rad, edges = poly[::-1], rad[::-1], edges[::-1]
         if attached and parent is None and axis is not None:
             # a cane starts on the cordon's axis (as the truth's do): the skeleton joins it
-            # at the wood's surface or short of it
-            d, j = axis.query(poly[0])
-            if d > 1e-6:
-                poly = np.vstack([cordon_pts[j], poly])
+            # at the wood's surface or short of it, so its first direction is followed back
+            # to where it passes closest to the axis
+            base = base_on_axis(poly, axis, cordon_pts)
+            if np.linalg.norm(base - poly[0]) > 1e-6:
+                poly = np.vstack([base, poly])
                 rad = np.concatenate([[rad[0]], rad])
                 edges = np.concatenate([[-1], edges])
         length = float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum())
