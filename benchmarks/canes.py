@@ -85,7 +85,7 @@ def ensure_inputs(work: Path, rows, preset: str, scans: int, seed: int, workers:
 def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
     from skeleton.canes import BalancedRule, CaneModel, SpurRule
     from skeleton.canes.truth import score_canes, summarize_cane_metrics
-    from skeleton.canes.vigor import pruned_cane_volume_m3
+    from skeleton.canes.vigor import own_cane_volume_m3, pruned_cane_volume_m3
     from skeleton.io import load_batch_skeleton
     from skeleton.vigor.features import feature_table
     from skeleton.vigor.model import evaluate_splits
@@ -111,7 +111,7 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
             sk = load_batch_skeleton(skels, sid, "graph")
             s, vc = score_canes(sk, pts, cls, truth, model, spur, scan_id=sid)
             spur_rows.append({"scan": sid, **s})
-            feat[sid] = pruned_cane_volume_m3(vc)
+            feat[sid] = (pruned_cane_volume_m3(vc), own_cane_volume_m3(vc))
             if np.isfinite(predicted[sid]):
                 b, _ = score_canes(sk, pts, cls, truth, model, balanced,
                                    max(float(predicted[sid]), 0.0), scan_id=sid)
@@ -124,15 +124,21 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
            if bal_rows else None,
            "per_scan": spur_rows}
     if folds:
-        x6 = np.column_stack([table.X, [feat[s] for s in table.scan_ids]])
+        f2 = np.array([feat[s] for s in table.scan_ids])
+        x6 = np.column_stack([table.X, f2[:, 0]])
+        x6w = np.column_stack([table.X, f2[:, 1]])
         sc = evaluate_splits({"five": table.X, "five + attributed canes": x6,
+                              "five + attributed canes (whole)": x6w,
                               "attributed canes alone": x6[:, -1:],
+                              "attributed canes (whole) alone": x6w[:, -1:],
                               "cane voxels alone": table.X[:, :1]}, y, folds, 0.3, seed)
-        d = sc["five + attributed canes"].r2 - sc["five"].r2
         out["vigor"] = {k: v.summary() for k, v in sc.items()}
-        out["vigor"]["r2_gain_mean"] = float(d.mean())
-        out["vigor"]["r2_gain_std"] = float(d.std())
-        out["vigor"]["r2_gain_splits_positive"] = float(np.mean(d > 0))
+        for name, key in (("five + attributed canes", "r2_gain"),
+                          ("five + attributed canes (whole)", "r2_gain_whole")):
+            d = sc[name].r2 - sc["five"].r2
+            out["vigor"][f"{key}_mean"] = float(d.mean())
+            out["vigor"][f"{key}_std"] = float(d.std())
+            out["vigor"][f"{key}_splits_positive"] = float(np.mean(d > 0))
     return out
 
 
@@ -161,7 +167,7 @@ def main(argv=None) -> int:
     head = ("| row | scans | cane P | cane R | cane F1 | attribution | length err (seen) | "
             "length err (full) | length err (attached) | diameter err mm | spur cut err cm | cut recall | "
             "balanced cut err cm | s/scan | vigor R² five | five + canes | gain (mean ± std) | "
-            "canes alone | cane voxels alone |")
+            "canes alone | + canes (whole): gain | whole alone | cane voxels alone |")
     print(head)
     print("|" + " --- |" * (head.count("|") - 1))
     for r, v in res.items():
@@ -177,7 +183,9 @@ def main(argv=None) -> int:
               + (f"{g['five']['r2_mean']:.3f} | {g['five + attributed canes']['r2_mean']:.3f} | "
                  f"{g['r2_gain_mean']:+.3f} ± {g['r2_gain_std']:.3f} | "
                  f"{g['attributed canes alone']['r2_mean']:.3f} | "
-                 f"{g['cane voxels alone']['r2_mean']:.3f} |" if g else "- | - | - | - | - |"))
+                 f"{g['r2_gain_whole_mean']:+.3f} ± {g['r2_gain_whole_std']:.3f} | "
+                 f"{g['attributed canes (whole) alone']['r2_mean']:.3f} | "
+                 f"{g['cane voxels alone']['r2_mean']:.3f} |" if g else "- | - | - | - | - | - | - |"))
     if a.json:
         Path(a.json).write_text(F.encode_json(res, strict=True, indent=1) + "\n")
     return 0

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from skeleton.canes.model import THIS_VINE, VineCanes
 
-__all__ = ["pruned_cane_volume_m3"]
+__all__ = ["pruned_cane_volume_m3", "own_cane_volume_m3"]
 
 
 def pruned_cane_volume_m3(vc: VineCanes) -> float:
@@ -29,3 +29,9 @@ def pruned_cane_volume_m3(vc: VineCanes) -> float:
             # a fragment, or a lateral beyond a cut: it falls with the pruning
             total += c.volume_m3()
     return total
+
+
+def own_cane_volume_m3(vc: VineCanes) -> float:
+    """Volume (m³) of all this vine's cane wood, kept parts included (the synthetic pruning
+    weight's own definition: every one-year cane of the vine, `dataset_cards/vine-synth.md`)."""
+    return float(sum(c.volume_m3() for c in vc.canes if c.source_vine == THIS_VINE))

@@ -165,7 +165,9 @@ def run(args: argparse.Namespace) -> int:
     make_rule(args.rule, **rule_params)
     weights = read_pruning_weights(args.pruning_weights) if args.pruning_weights else {}
     with open_skeletons(skeletons) as f:
-        recorded = str(f.attrs.get(F.A_CLOUDS, ""))
+        # skeletons files of the older layout named their clouds file where the dataset is now
+        legacy = F.A_CLOUDS_SHA256 not in f.attrs
+        recorded = str(f.attrs.get(F.A_DATASET if legacy else F.A_CLOUDS, ""))
     methods = skeleton_methods(skeletons)
     ids = select_scans(sorted(methods), args.scans, where=str(skeletons))
     clouds = None
