@@ -179,6 +179,13 @@ def run(args: argparse.Namespace) -> int:
             sys.stderr.write(f"vine skeleton canes: note: the recorded clouds file {clouds} is not "
                              "there; classes from thickness alone (--clouds names it)\n")
             clouds = None
+    if args.clouds and clouds is not None:
+        # another dataset's clouds file shares its scan ids: its labels would be the wrong vine's
+        from vinedata.provenance import check_derived_of, recorded_dataset
+
+        _, dataset, digest = recorded_dataset(skeletons)
+        if digest:
+            check_derived_of(clouds, dataset, dataset_sha256=digest)
     fig_dir = Path(args.figures) if args.figures else None
     outputs = [out] + ([fig_dir / f"{sid}_canes.png" for sid in ids] if fig_dir else [])
     check_outputs(outputs, args.overwrite)
