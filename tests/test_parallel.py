@@ -106,3 +106,53 @@ def test_an_interrupt_python_swallowed_still_stops_the_run():
     finally:
         parallel._STOP.clear()
     assert ran == [0]
+
+
+def test_an_output_that_appears_during_the_write_is_left_alone(tmp_path):
+    """Without --overwrite the finished file is published with a no-replace link: a file
+    another writer put there meanwhile survives, and this run fails with one line."""
+    from vinedata.atomic import OutputAppeared, atomic_path
+
+    out = tmp_path / "same.h5"
+    with pytest.raises(OutputAppeared, match="appeared while this run was writing it"):
+        with atomic_path(out) as tmp:
+            tmp.write_bytes(b"second writer")
+            out.write_bytes(b"first writer")  # the other run finished first
+    assert out.read_bytes() == b"first writer"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["same.h5"]
+    with atomic_path(out, overwrite=True) as tmp:  # asked for: replaced
+        tmp.write_bytes(b"third")
+    assert out.read_bytes() == b"third"
+
+
+def test_two_synth_runs_on_one_path_the_second_fails(tmp_path):
+    """Two `vine data synth same.h5` started side by side: one publishes, the other exits
+    non-zero with one line and the published file stays whole and valid."""
+    import subprocess
+    import sys
+
+    from vinedata.validate import validate
+
+    out = tmp_path / "same.h5"
+    cmd = [sys.executable, "-m", "vine.cli", "data", "synth", str(out), "--scans", "2",
+           "--preset", "test", "--seed", "{}"]
+    procs = [subprocess.Popen([c.format(seed) for c in cmd], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+             for seed in (1, 2)]
+    res = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
+    codes = sorted(rc for rc, _ in res)
+    assert codes[0] == 0 and codes[1] != 0, res
+    err = next(e for rc, e in res if rc != 0)
+    lines = [ln for ln in err.splitlines() if ln.strip() and "%" not in ln and "it/s" not in ln
+             and "scan/s" not in ln and "s/scan" not in ln]
+    # on a loaded machine the second may start only after the first finished: then the
+    # check before the work refuses it; either way the first's file is never replaced
+    assert len(lines) == 1 and ("appeared while this run was writing it" in lines[0]
+                                or "exists; pass --overwrite" in lines[0]), err
+    assert validate(out) == []
+    import h5py
+
+    winner = (1, 2)[[rc for rc, _ in res].index(0)]
+    with h5py.File(out) as f:
+        assert all(int(f["scans"][s].attrs["seed"]) == winner for s in f["scans"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["same.h5"]

@@ -61,7 +61,9 @@ def atomic_path(path: str | os.PathLike, overwrite: bool = False) -> Iterator[Pa
     """Yield a temporary path beside `path`; rename it into place only if the block succeeds.
 
     On any exception (KeyboardInterrupt and a full disk included) the temporary file is
-    removed and `path`, if it existed, is untouched.
+    removed and `path`, if it existed, is untouched. Without `overwrite` the file is
+    published with a no-replace link (`_publish`): of two runs writing one path at once,
+    the second to finish fails with one line instead of replacing the first's file.
     """
     path = check_writable(path, overwrite)
     _remove_orphans(path)
@@ -76,19 +78,55 @@ def atomic_path(path: str | os.PathLike, overwrite: bool = False) -> Iterator[Pa
     os.chmod(tmp, 0o666 & ~mask)
     try:
         yield tmp
-        os.replace(tmp, path)
+        _publish(tmp, path, overwrite)
     except BaseException as e:
         # Emptying before unlinking frees the disk at once: a writer that still holds the
         # file open (HDF5 flushing its cache when its objects are freed) then finds room,
         # instead of printing one "No space left" traceback per cached object.
+        published = False
         with contextlib.suppress(OSError):
-            os.truncate(tmp, 0)
+            published = os.path.samefile(tmp, path)  # linked into place already
+        if not published:
+            with contextlib.suppress(OSError):
+                os.truncate(tmp, 0)
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         if isinstance(e, OSError) and (e.errno == errno.ENOSPC or "No space left" in str(e)):
             raise VineError(f"{path}: write failed (no space left on device); any existing "
                             "file is unchanged") from None
         raise
+
+
+class OutputAppeared(VineError):
+    """The output path was created by someone else while this run was writing it."""
+
+
+def _publish(tmp: Path, path: Path, overwrite: bool) -> None:
+    """Move the finished temporary onto `path`; replace an existing file only if `overwrite`.
+
+    The check before the work cannot see a second writer that started at the same time,
+    so without `overwrite` the move is a hard link, which fails when `path` exists (the
+    no-replace rename POSIX offers portably), then the temporary's name is dropped.
+    """
+    if overwrite:
+        os.replace(tmp, path)
+        return
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        raise OutputAppeared(f"{path} appeared while this run was writing it (another run "
+                             "writing the same file?); it was left as it is, this run's output "
+                             "discarded: pass --overwrite to replace it") from None
+    except OSError as e:
+        if e.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EMLINK):
+            raise
+        # a filesystem without hard links: the best it allows is a check just before
+        if path.exists():
+            raise OutputAppeared(f"{path} appeared while this run was writing it; it was "
+                                 "left as it is: pass --overwrite to replace it") from None
+        os.replace(tmp, path)
+        return
+    tmp.unlink()
 
 
 def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
