@@ -1,5 +1,6 @@
 """Storage of images and disparities in HDF5: the candidates of issue 18, side by side, one run.
 
+    .venv/bin/pip install -e '.[bench]'    # hdf5plugin, for the Blosc2/Zstd candidate
     .venv/bin/python benchmarks/bench_storage.py [--dataset S.h5 | --preset small --scans 2]
         [--repeat 3] [--json OUT.json]
 
