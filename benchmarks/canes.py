@@ -32,8 +32,6 @@ writes the same names).
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import sys
 import tempfile
 import time
@@ -42,23 +40,14 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from realistic import vine  # noqa: E402  (one `vine` runner for the benchmark scripts)
 from vinedata import format as F  # noqa: E402
 
 ROWS = {"realistic": dict(disparity="stored", masks=True, pole="measured"),
         "depth": dict(disparity="stored", masks=False, pole="truth"),
         "oracle": dict(disparity="truth", masks=False, pole="truth")}
-
-
-def vine(*argv) -> str:
-    from vine.cli import main
-
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):
-        rc = main([str(a) for a in argv])
-    if rc:
-        raise SystemExit(f"vine {' '.join(map(str, argv))}: exit {rc}")
-    return buf.getvalue()
 
 
 def ensure_inputs(work: Path, rows, preset: str, scans: int, seed: int, workers: int) -> None:

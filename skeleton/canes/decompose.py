@@ -21,13 +21,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.cluster.hierarchy import DisjointSet
 from scipy.spatial import cKDTree
 
 from vinedata import format as F
 from vinedata.errors import VineError
 from vinedata.geometry import edge_samples
 
-from skeleton.canes.model import LEFT_NEIGHBOUR, RIGHT_NEIGHBOUR, THIS_VINE, Cane, VineCanes
+from skeleton.canes.model import (LEFT_NEIGHBOUR, RIGHT_NEIGHBOUR, THIS_VINE, Cane, VineCanes,
+                                  check_number)
 from skeleton.model import Skeleton
 
 __all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent",
@@ -290,6 +292,19 @@ def _turn_deg(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(-(a @ b), -1.0, 1.0))))
 
 
+def greedy_pairs(cand: list[tuple[float, int, int]], allowed=None) -> list[tuple[int, int]]:
+    """Pairs (p, q) from (cost, p, q) candidates, cheapest first, each item in one pair at
+    most; `allowed(p, q)` is asked at the moment a pair would be taken."""
+    done: set[int] = set()
+    out = []
+    for _, p, q in sorted(cand):
+        if p in done or q in done or (allowed is not None and not allowed(p, q)):
+            continue
+        done |= {p, q}
+        out.append((p, q))
+    return out
+
+
 def pair_junctions(skel: Skeleton, brs: list[Branch], bases: np.ndarray,
                    max_turn_deg: float = 45.0, radius_weight_deg: float = 20.0,
                    reach_m: float = 0.04, merge_m: float = 0.03) -> dict:
@@ -298,9 +313,9 @@ def pair_junctions(skel: Skeleton, brs: list[Branch], bases: np.ndarray,
     Junction nodes joined by branches shorter than `merge_m` are one junction (two canes
     crossing off-centre make two forks a few millimetres apart). At each junction the ends
     are paired greedily by cost (turn in degrees + `radius_weight_deg` × |log radius
-    ratio|), turns above `max_turn_deg` never; unpaired ends at a base are where canes start. Returns {(branch, side): ((branch, side), node path inside the junction)}.
+    ratio|), turns above `max_turn_deg` never; unpaired ends at a base are where canes
+    start. Returns {(branch, side): ((branch, side), node path inside the junction)}.
     """
-    n = len(skel.nodes)
     length = _branch_lengths(skel, brs)
     ends_at: dict[int, list[tuple[int, int]]] = {}
     for i, b in enumerate(brs):
@@ -312,22 +327,12 @@ def pair_junctions(skel: Skeleton, brs: list[Branch], bases: np.ndarray,
     internal = {i for i, b in enumerate(brs) if length[i] < merge_m
                 and b.nodes[0] in junction and b.nodes[-1] in junction and b.nodes[0] != b.nodes[-1]
                 and not bases[b.nodes[0]] and not bases[b.nodes[-1]]}
-    parent = np.arange(n)
-
-    def find(v):
-        while parent[v] != v:
-            parent[v] = parent[parent[v]]
-            v = parent[v]
-        return v
-
+    merged = DisjointSet(junction)
     for i in internal:
-        a, b = find(brs[i].nodes[0]), find(brs[i].nodes[-1])
-        parent[a] = b
-    clusters: dict[int, list[int]] = {}
-    for v in junction:
-        clusters.setdefault(find(v), []).append(v)
+        merged.merge(brs[i].nodes[0], brs[i].nodes[-1])
+    clusters = [sorted(c) for c in merged.subsets()]
     links = {}
-    for members in clusters.values():
+    for members in clusters:
         ends = [(i, s) for v in members for i, s in ends_at[v] if i not in internal]
         dirs = [_end_direction(skel, brs[i], s, reach_m) for i, s in ends]
         rads = [_end_radius(skel, brs[i], s) for i, s in ends]
@@ -341,12 +346,7 @@ def pair_junctions(skel: Skeleton, brs: list[Branch], bases: np.ndarray,
                     continue
                 cost = turn + radius_weight_deg * abs(np.log(max(rads[p], 1e-5) / max(rads[q], 1e-5)))
                 cand.append((cost, p, q))
-        cand.sort()
-        done = set()
-        for _, p, q in cand:
-            if p in done or q in done:
-                continue
-            done |= {p, q}
+        for p, q in greedy_pairs(cand):
             path = _internal_path(brs, internal, _end_node(brs[ends[p][0]], ends[p][1]),
                                   _end_node(brs[ends[q][0]], ends[q][1]))
             links[ends[p]] = (ends[q], path)
@@ -405,16 +405,9 @@ def bridge_gaps(skel: Skeleton, brs: list[Branch], links: dict, bases: np.ndarra
     pos = np.array([skel.nodes[_end_node(brs[i], s)] for i, s in free])
     out_dir = np.array([-_end_direction(skel, brs[i], s, reach_m) for i, s in free])
     # chains so far, so a bridge never closes one onto itself
-    parent = list(range(len(brs)))
-
-    def find(v):
-        while parent[v] != v:
-            parent[v] = parent[parent[v]]
-            v = parent[v]
-        return v
-
+    chains = DisjointSet(range(len(brs)))
     for (i, _), ((j, _), _) in links.items():
-        parent[find(i)] = find(j)
+        chains.merge(i, j)
     cand = []
     cos_max = np.cos(np.radians(max_turn_deg))
     tree = cKDTree(pos)
@@ -427,16 +420,9 @@ def bridge_gaps(skel: Skeleton, brs: list[Branch], links: dict, bases: np.ndarra
         # p's tip points across the gap, q's piece leaves along it (q's out_dir points back)
         if out_dir[p] @ g >= cos_max and -out_dir[q] @ g >= cos_max:
             cand.append((d, p, q))
-    cand.sort()
-    done = set()
-    for _, p, q in cand:
-        if p in done or q in done:
-            continue
+    for p, q in greedy_pairs(cand, lambda p, q: not chains.connected(free[p][0], free[q][0])):
         a, b = free[p], free[q]
-        if find(a[0]) == find(b[0]):
-            continue
-        done |= {p, q}
-        parent[find(a[0])] = find(b[0])
+        chains.merge(a[0], b[0])
         links[a] = (b, [])
         links[b] = (a, [])
     return links
@@ -680,9 +666,7 @@ class CaneModel:
         self.max_diameter_m = max_diameter_m
         self.min_cane_m = min_cane_m
         for k, (lo, hi) in self.RANGES.items():
-            v = getattr(self, k)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
-                raise VineError(f"cane model: {k} must be a number in [{lo}, {hi}], got {v!r}")
+            check_number("cane model", k, getattr(self, k), lo, hi)
 
     def get_params(self) -> dict:
         return {k: getattr(self, k) for k in self.RANGES}

@@ -9,15 +9,29 @@ z up, origin on the ground at this vine's post.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from vinedata.errors import VineError
 
 SCHEMA = "vineskel.canes"
 SCHEMA_VERSION = 1
 # source vine codes: the dataset's truth `vine_offset` convention
 THIS_VINE, LEFT_NEIGHBOUR, RIGHT_NEIGHBOUR = 0, -1, 1
 SOURCE_NAMES = {THIS_VINE: "this", LEFT_NEIGHBOUR: "left", RIGHT_NEIGHBOUR: "right"}
+
+
+def check_number(what: str, name: str, value, lo: float, hi: float, integer: bool = False) -> None:
+    """One line for a parameter out of range (bools and NaN are not numbers here)."""
+    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and \
+        math.isfinite(value) and lo <= value <= hi
+    if ok and integer:
+        ok = float(value).is_integer()
+    if not ok:
+        kind = "an integer" if integer else "a number"
+        raise VineError(f"{what}: {name} must be {kind} in [{lo}, {hi}], got {value!r}")
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ import numpy as np
 
 from vinedata.errors import VineError
 
-from skeleton.canes.model import THIS_VINE, Cane, CutPoint, VineCanes
+from skeleton.canes.model import THIS_VINE, Cane, CutPoint, VineCanes, check_number
 
 __all__ = ["SpurRule", "BalancedRule", "make_rule", "RULES", "approach_direction",
            "KG_PER_LB", "balanced_nodes"]
@@ -49,13 +49,7 @@ def approach_direction(tangent: np.ndarray, towards: np.ndarray = TOWARDS_VINE) 
 
 
 def _check_number(name: str, value, lo: float, hi: float, integer: bool = False) -> None:
-    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and \
-        math.isfinite(value) and lo <= value <= hi
-    if ok and integer:
-        ok = float(value).is_integer()
-    if not ok:
-        kind = "an integer" if integer else "a number"
-        raise VineError(f"pruning rule: {name} must be {kind} in [{lo}, {hi}], got {value!r}")
+    check_number("pruning rule", name, value, lo, hi, integer)
 
 
 class _Rule:
