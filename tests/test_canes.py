@@ -218,6 +218,7 @@ def test_balanced_rule_30_plus_10():
     assert balanced_nodes(1 * KG_PER_LB) == 30
     assert balanced_nodes(3 * KG_PER_LB) == 50  # the extension's three-pound example
     assert balanced_nodes(0.5 * KG_PER_LB) == 30
+    assert balanced_nodes(-0.2) == 30  # a linear model's prediction below zero
 
 
 def test_balanced_rule_keeps_the_budget_on_the_thickest_canes(vine_model):
@@ -378,6 +379,11 @@ def test_cli_bad_parameters_one_line(skeletons_h5, tmp_path, capsys, extra, matc
 def test_cli_pruning_weights_file_and_missing_vine(skeletons_h5, tmp_path, capsys):
     csv = tmp_path / "pw.csv"
     csv.write_text("scan,pruning_weight_kg\nscan000,1.3608\n")
+    neg = tmp_path / "neg.json"
+    neg.write_text('{"scan000": -0.49}')
+    assert vine(["skeleton", "canes", str(skeletons_h5), str(tmp_path / "n.json"), "--rule",
+                 "balanced", "--pruning-weights", str(neg), "--scans", "scan000"]) == 0
+    assert json.loads((tmp_path / "n.json").read_text())["scans"][0]["rule"]["node_budget"] == 30
     out = tmp_path / "c.json"
     assert vine(["skeleton", "canes", str(skeletons_h5), str(out), "--rule", "balanced",
                  "--pruning-weights", str(csv)]) == 0

@@ -180,4 +180,4 @@ def test_json_is_one_document_slow(case, runs):
         assert Path(runs["_dir"], doc["figure"]).is_file()
     if case == "demo":
         assert Path(runs["_dir"], doc["report_html"]).is_file()
-        assert [s["title"][:2] for s in doc["stages"]] == ["1.", "2.", "3.", "4.", "5.", "6."]
+        assert [s["title"][:2] for s in doc["stages"]] == ["1.", "2.", "3.", "4.", "5.", "6.", "7."]

@@ -127,7 +127,8 @@ def balanced_nodes(pruning_weight_kg: float, first_pound_nodes: int = 30,
                    per_pound_nodes: int = 10) -> int:
     """Nodes to keep under the "30 + 10" rule for a vine of this pruning weight (kg).
 
-    As the rule is stated, a vine of one pound or less keeps the first pound's 30 nodes.
+    As the rule is stated, a vine of one pound or less keeps the first pound's 30 nodes; so
+    does a prediction below zero (a linear model's, on a weak vine).
     """
     pounds = pruning_weight_kg / KG_PER_LB
     return int(round(first_pound_nodes + per_pound_nodes * max(pounds - 1.0, 0.0)))
@@ -159,7 +160,7 @@ class BalancedRule(_Rule):
                 "above_base_m": self.above_base_m, "max_approach_deg": self.max_approach_deg}
 
     def apply(self, vc: VineCanes, pruning_weight_kg: float | None = None) -> VineCanes:
-        if pruning_weight_kg is None or not math.isfinite(pruning_weight_kg) or pruning_weight_kg < 0:
+        if pruning_weight_kg is None or not math.isfinite(pruning_weight_kg):
             raise VineError(f"scan {vc.scan_id}: the balanced rule needs the vine's predicted "
                             f"pruning weight (kg), got {pruning_weight_kg!r}")
         budget = balanced_nodes(pruning_weight_kg, self.first_pound_nodes, self.per_pound_nodes)

@@ -88,10 +88,11 @@ def read_pruning_weights(path) -> dict[str, float]:
             out = {r["scan"]: float(r[col]) for r in rows}
     except (ValueError, TypeError, KeyError, AttributeError, StopIteration) as e:
         raise VineError(f"{path}: not a pruning-weight file ({e})") from None
-    bad = [k for k, v in out.items() if not math.isfinite(v) or v < 0]
+    # a linear model may predict below zero for a weak vine: the rule keeps its first pound's
+    # nodes then, so only non-numbers are refused
+    bad = [k for k, v in out.items() if not math.isfinite(v)]
     if bad:
-        raise VineError(f"{path}: scan {bad[0]}: pruning weight {out[bad[0]]!r} is not a "
-                        "non-negative number")
+        raise VineError(f"{path}: scan {bad[0]}: pruning weight {out[bad[0]]!r} is not a number")
     return out
 
 
