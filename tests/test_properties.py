@@ -142,3 +142,12 @@ def test_save_load_round_trip(seed, n_runs):
             np.testing.assert_allclose(back.radius, sk.radius, rtol=tol, atol=tol)
             np.testing.assert_array_equal(back.cluster, sk.cluster)
             assert back.n_clusters == sk.n_clusters
+
+
+def test_a_cloud_whose_points_all_miss_the_fit_still_gives_a_skeleton():
+    """Found by the property test above: 287 points on one spot and a short line of 8 beside
+    it. The joint fit then had no point assigned to the segments it fits, its normal
+    equations summed nothing (an int 0) and it crashed. Now: a valid skeleton."""
+    pts = np.array([[0.3, 0.3, 0.3]] * 287 + [[0.3, 0.0, 0.3]] * 5
+                   + [[0.3, -0.01875, 0.3], [0.3, 0.01875, 0.3], [0.3, 0.0375, 0.3]])
+    check_invariants(_run(pts))

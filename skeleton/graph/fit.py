@@ -195,9 +195,10 @@ def fit_lines(points: np.ndarray, seg: np.ndarray, endpoints: np.ndarray, segmen
         q = np.concatenate([(w * (1 - t))[:, None] * g, (w * t)[:, None] * g]
                            + ([-w[:, None]] if joint else []), axis=1)
         # in chunks: the (points, 49) products of a 10M-point row would take a gigabyte
-        blk = sum(group[:, i:i + _CHUNK] @ np.einsum("ni,nj->nij", q[i:i + _CHUNK], q[i:i + _CHUNK]
-                                                      ).reshape(-1, nv * nv)
-                  for i in range(0, len(q), _CHUNK))
+        # (started from zeros: with no point assigned to any segment the sum is empty)
+        blk = sum((group[:, i:i + _CHUNK] @ np.einsum("ni,nj->nij", q[i:i + _CHUNK],
+                                                       q[i:i + _CHUNK]).reshape(-1, nv * nv)
+                   for i in range(0, len(q), _CHUNK)), np.zeros((len(segs), nv * nv)))
         gblk = group @ (q * (w * res)[:, None])
         H = coo_matrix((blk.ravel(), (rows_blk, cols_blk)), shape=(n_unk, n_unk)).tocsr()
         grad = np.bincount(var.ravel(), weights=gblk.ravel(), minlength=n_unk)
