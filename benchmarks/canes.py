@@ -42,33 +42,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from realistic import vine  # noqa: E402  (one `vine` runner for the benchmark scripts)
+from realistic import ROWS as REALISTIC_ROWS  # noqa: E402  (one home for rows and inputs)
+from realistic import dataset_and_masks, parse_rows, row_files  # noqa: E402
 from vinedata import format as F  # noqa: E402
 
-ROWS = {"realistic": dict(disparity="stored", masks=True, pole="measured"),
-        "depth": dict(disparity="stored", masks=False, pole="truth"),
-        "oracle": dict(disparity="truth", masks=False, pole="truth")}
-
-
-def ensure_inputs(work: Path, rows, preset: str, scans: int, seed: int, workers: int) -> None:
-    from vinedata.clouds.fusion import build_clouds
-
-    dataset, masks = work / "synth.h5", work / "masks.h5"
-    if not dataset.exists():
-        vine("data", "synth", dataset, "--scans", scans, "--seed", seed, "--preset", preset,
-             "--workers", workers)
-    if any(ROWS[r]["masks"] for r in rows) and not masks.exists():
-        vine("train", "predict", "--ckpt_path", "unet-synth", "--data.path", dataset,
-             "--out", masks)
-    for r in rows:
-        spec = ROWS[r]
-        clouds, skels = work / f"clouds_{r}.h5", work / f"skeletons_{r}.h5"
-        if not clouds.exists():
-            build_clouds(dataset, clouds, masks=masks if spec["masks"] else None,
-                         workers=workers, progress=False, disparity=spec["disparity"],
-                         labels="labels" if spec["masks"] else "truth")
-        if not skels.exists():
-            vine("skeleton", "batch", clouds, skels, "--method", "graph", "--workers", workers)
+# the rows of benchmarks/realistic.py this issue reports (oracle: an ablation, labelled so)
+ROWS = {r: REALISTIC_ROWS[r] for r in ("realistic", "depth", "oracle")}
 
 
 def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
@@ -142,15 +121,15 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json")
     a = ap.parse_args(argv)
-    rows = [r.strip() for r in a.rows.split(",") if r.strip()]
-    bad = [r for r in rows if r not in ROWS]
-    if bad:
-        ap.error(f"unknown row(s) {bad}; choose from {', '.join(ROWS)}")
+    rows = parse_rows(ap, a.rows, ROWS)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(a.work) if a.work else Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
-        ensure_inputs(work, rows, a.preset, a.scans, a.seed, a.workers)
+        dataset, masks = dataset_and_masks(work, rows, None, None, a.scans, a.seed, a.preset,
+                                           a.workers, reuse=True)
+        for r in rows:
+            row_files(r, ROWS[r], dataset, masks, work, a.workers, reuse=True)
         print(f"inputs ready in {time.perf_counter() - t0:.0f} s ({work})", file=sys.stderr)
         res = {r: run_row(work, r, a.folds, a.seed, a.workers) for r in rows}
     head = ("| row | scans | cane P | cane R | cane F1 | attribution | length err (seen) | "

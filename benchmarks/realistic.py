@@ -99,27 +99,65 @@ def pole_errors(dataset: str, clouds: str) -> np.ndarray:
     return np.asarray(out, float)
 
 
-def run_row(name: str, spec: dict, dataset: str, masks: str, work: Path, workers: int,
-            folds: int, cloud_params: dict | None = None) -> dict:
-    from skeleton.evaluate.runner import evaluate
+def row_files(name: str, spec: dict, dataset: str, masks: str | None, work: Path, workers: int,
+              cloud_params: dict | None = None, reuse: bool = False) -> tuple[Path, Path, float]:
+    """A row's clouds and graph skeletons in `work` (clouds_<row>.h5, skeletons_<row>.h5),
+    and the seconds the clouds took; `reuse` keeps files already there."""
     from vinedata.clouds.fusion import build_clouds
 
     clouds, skels = work / f"clouds_{name}.h5", work / f"skeletons_{name}.h5"
     t0 = time.perf_counter()
-    kw = {"disparity": spec["disparity"], "labels": "labels" if spec["masks"] else "truth",
-          **(cloud_params or {})}
-    build_clouds(dataset, clouds, masks=masks if spec["masks"] else None, workers=workers,
-                 overwrite=True, progress=False, **kw)
-    t1 = time.perf_counter()
-    vine("skeleton", "batch", clouds, skels, "--method", "graph", "--workers", workers,
-         "--overwrite")
+    if not (reuse and clouds.exists()):
+        kw = {"disparity": spec["disparity"], "labels": "labels" if spec["masks"] else "truth",
+              **(cloud_params or {})}
+        build_clouds(dataset, clouds, masks=masks if spec["masks"] else None, workers=workers,
+                     overwrite=True, progress=False, **kw)
+    seconds = time.perf_counter() - t0
+    if not (reuse and skels.exists()):
+        vine("skeleton", "batch", clouds, skels, "--method", "graph", "--workers", workers,
+             "--overwrite")
+    return clouds, skels, seconds
+
+
+def dataset_and_masks(work: Path, rows, dataset: str | None, masks: str | None, scans: int,
+                      seed: int, preset: str, workers: int, reuse: bool = False
+                      ) -> tuple[str, str | None]:
+    """The synthetic set (`vine data synth`) and, where a row needs them, its masks predicted
+    by the shipped UNet, in `work` unless given; `reuse` keeps files already there."""
+    if dataset is None:
+        dataset = str(work / "synth.h5")
+        if not (reuse and Path(dataset).exists()):
+            vine("data", "synth", dataset, "--scans", scans, "--seed", seed, "--preset",
+                 preset, "--workers", workers, "--overwrite")
+    if masks is None and any(ROWS[r]["masks"] for r in rows):
+        masks = str(work / "masks.h5")
+        if not (reuse and Path(masks).exists()):
+            vine("train", "predict", "--ckpt_path", "unet-synth", "--data.path", dataset,
+                 "--out", masks, "--overwrite")
+    return dataset, masks
+
+
+def parse_rows(ap: argparse.ArgumentParser, text: str, allowed) -> list[str]:
+    rows = [r.strip() for r in text.split(",") if r.strip()]
+    bad = [r for r in rows if r not in allowed]
+    if bad:
+        ap.error(f"unknown row(s) {bad}; choose from {', '.join(allowed)}")
+    return rows
+
+
+def run_row(name: str, spec: dict, dataset: str, masks: str, work: Path, workers: int,
+            folds: int, cloud_params: dict | None = None) -> dict:
+    from skeleton.evaluate.runner import evaluate
+
+    clouds, skels, seconds_clouds = row_files(name, spec, dataset, masks, work, workers,
+                                              cloud_params)
     ev = evaluate(dataset, clouds, methods=["graph"], masks_path=masks if spec["masks"] else None,
                   skeletons_path=skels, show_progress=False, workers=workers)
     s = ev.summary["graph"]
     row = {k: s.get(k, float("nan")) for k in (
         "f1", "precision", "recall", "iou", "clusters", "true_clusters", "junction_precision",
         "junction_recall", "median_radius_error_mm")}
-    row["seconds_clouds"] = round(t1 - t0, 1)
+    row["seconds_clouds"] = round(seconds_clouds, 1)
     row.update(cane_surface_stats(dataset, str(clouds)))
     pe = pole_errors(dataset, str(clouds))
     row["pole_error_median_cm"] = float(np.nanmedian(np.abs(pe)) * 100) if np.isfinite(pe).any() \
@@ -154,22 +192,12 @@ def main(argv=None) -> int:
     ap.add_argument("--json")
     ap.add_argument("--keep", help="folder for the generated files (kept)")
     a = ap.parse_args(argv)
-    rows = [r.strip() for r in a.rows.split(",") if r.strip()]
-    bad = [r for r in rows if r not in ROWS]
-    if bad:
-        ap.error(f"unknown row(s) {bad}; choose from {', '.join(ROWS)}")
+    rows = parse_rows(ap, a.rows, ROWS)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(a.keep) if a.keep else Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
-        dataset, masks = a.dataset, a.masks
-        if dataset is None:
-            dataset = str(work / "synth.h5")
-            vine("data", "synth", dataset, "--scans", a.scans, "--seed", a.seed, "--preset",
-                 a.preset, "--workers", a.workers, "--overwrite")
-        if masks is None and any(ROWS[r]["masks"] for r in rows):
-            masks = str(work / "masks.h5")
-            vine("train", "predict", "--ckpt_path", "unet-synth", "--data.path", dataset,
-                 "--out", masks, "--overwrite")
+        dataset, masks = dataset_and_masks(work, rows, a.dataset, a.masks, a.scans, a.seed,
+                                           a.preset, a.workers)
         out = {"dataset": dataset, "masks": masks, "rows": {}}
         for r in rows:
             t = time.perf_counter()

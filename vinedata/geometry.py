@@ -149,6 +149,20 @@ def polyline_length(nodes: np.ndarray, edges: np.ndarray) -> float:
     return float(np.linalg.norm(nodes[edges[:, 1]] - nodes[edges[:, 0]], axis=1).sum())
 
 
+def arc_lengths(points: np.ndarray) -> np.ndarray:
+    """Cumulative length (metres) at each vertex of a polyline (n, 3): 0 at the first."""
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+
+
+def points_at_arc(points: np.ndarray, s) -> np.ndarray:
+    """Points at arc lengths `s` (scalar or array, clipped to the polyline) along a polyline."""
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    acc = arc_lengths(p)
+    s = np.clip(np.asarray(s, np.float64), 0.0, acc[-1])
+    return np.stack([np.interp(s, acc, p[:, k]) for k in range(3)], axis=-1)
+
+
 __all__ = ["MILLIMETRE_EXTENT", "ScaleWarning", "clean_points", "voxel_keys", "voxel_centroids",
            "voxel_count", "segment_distance", "sample_segments", "edge_samples",
-           "polyline_length"]
+           "polyline_length", "arc_lengths", "points_at_arc"]

@@ -5,9 +5,9 @@ balanced pruning), `model` (the results and their JSON schema), `truth` (scores 
 synthetic truth), `figures` (one PNG per scan). docs/canes.md describes them.
 """
 
-from skeleton.canes.decompose import CaneError, CaneModel, cane_model
+from skeleton.canes.decompose import CaneError, CaneModel
 from skeleton.canes.model import Cane, CutPoint, VineCanes
 from skeleton.canes.rules import BalancedRule, SpurRule, make_rule
 
-__all__ = ["CaneError", "CaneModel", "cane_model", "Cane", "CutPoint", "VineCanes",
+__all__ = ["CaneError", "CaneModel", "Cane", "CutPoint", "VineCanes",
            "BalancedRule", "SpurRule", "make_rule"]

@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from vinedata import format as F
 from vinedata.errors import VineError
-from vinedata.geometry import edge_samples
+from vinedata.geometry import edge_samples, points_at_arc
 
 from skeleton.canes.model import (LEFT_NEIGHBOUR, RIGHT_NEIGHBOUR, THIS_VINE, Cane, VineCanes,
                                   check_number)
@@ -35,7 +35,7 @@ from skeleton.canes.trace import (bridge_gaps, branches, drop_barbs, pair_juncti
 from skeleton.model import Skeleton
 
 __all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent",
-           "branches", "base_nodes", "trace_canes", "attribute", "cane_model",
+           "branches", "base_nodes", "base_on_axis", "trace_canes", "attribute",
            "CONCORD_INTERNODE_M", "CONCORD_VINE_SPACING_M"]
 
 # Internode length of the default node (bud) count. The Oxford Companion to Wine (3rd ed.,
@@ -70,15 +70,14 @@ def edge_classes(skel: Skeleton, points: np.ndarray | None = None,
     keep = np.isin(classes, (F.CANE, F.CORDON))
     if not keep.any():
         return geometric
-    tree = cKDTree(points[keep])
-    cls = classes[keep]
     pts, sid = edge_samples(skel.nodes, skel.edges, step_m, midpoints=True)
-    near = tree.query_ball_point(pts, skel.radius[sid] + margin_m)
-    n_cordon, n_all = np.zeros(m), np.zeros(m)
-    for s, nb in zip(sid, near):
-        if nb:
-            n_all[s] += len(nb)
-            n_cordon[s] += int(np.count_nonzero(cls[nb] == F.CORDON))
+    r = skel.radius[sid] + margin_m
+    # points near each sample, all and cordon only, summed per edge
+    n_all = np.bincount(sid, cKDTree(points[keep]).query_ball_point(pts, r, return_length=True),
+                        minlength=m)
+    cord = keep & (classes == F.CORDON)
+    n_cordon = np.bincount(sid, cKDTree(points[cord]).query_ball_point(pts, r, return_length=True),
+                           minlength=m) if cord.any() else np.zeros(m)
     voted = np.where(n_cordon * 2 > n_all, F.CORDON, F.CANE).astype(np.uint8)
     return np.where(n_all > 0, voted, geometric)
 
@@ -104,7 +103,9 @@ def split_cordon(skel: Skeleton, ecls: np.ndarray, trunk_min_tilt_deg: float = 5
 
 # ---- step 3: this vine's cordon ---------------------------------------------------------
 MIN_ARM = 0.3  # of the vine spacing: shorter arms than this are not seen in a trained vineyard
-TRUNK_WINDOW_M = 0.4
+TRUNK_WINDOW_M = 0.4  # how far from the post (x = 0) this vine's trunk may stand
+
+
 def cordon_extent(skel: Skeleton, arms: np.ndarray, trunk: np.ndarray, gap_m: float = 0.08,
                   vine_spacing_m: float = CONCORD_VINE_SPACING_M, step_m: float = 0.01
                   ) -> tuple[float, float, float, float]:
@@ -114,8 +115,8 @@ def cordon_extent(skel: Skeleton, arms: np.ndarray, trunk: np.ndarray, gap_m: fl
     the trunk's top (x = 0, the post, when no trunk is seen) this vine's cordon ends at a
     gap of at least `gap_m` in the arms' coverage of x. Occlusion makes gaps too, so the
     gap taken is the one nearest half a vine spacing out (where the arms of two vines
-    meet), among those beyond 0.3 spacing; with none there, the cordon ends half a
-    spacing out, or where the seen cordon ends.
+    meet), among those beyond MIN_ARM spacings; with none there, the cordon ends half a
+    spacing out.
     """
     if not arms.any():
         raise CaneError("no cordon found (no thick, near-horizontal old wood in the skeleton)")
@@ -163,12 +164,12 @@ def base_nodes(skel: Skeleton, cane: np.ndarray, cordon: np.ndarray, attach_m: f
     cordon_nodes[skel.edges[cordon].ravel()] = True
     on |= cane_nodes & cordon_nodes
     deg = np.bincount(skel.edges[cane].ravel(), minlength=n)
-    ends = np.nonzero(cane_nodes & (deg != 2) & ~on)[0]
-    if len(ends):
+    near = np.nonzero(cane_nodes & (deg != 2) & ~on)[0]  # cane ends and junctions
+    if len(near):
         pts, sid = edge_samples(skel.nodes, skel.edges[cordon], step_m)
-        d, j = cKDTree(pts).query(skel.nodes[ends])
+        d, j = cKDTree(pts).query(skel.nodes[near])
         r = skel.radius[cordon][sid[j]]
-        on[ends[d - r <= attach_m]] = True
+        on[near[d - r <= attach_m]] = True
     return on
 
 
@@ -178,25 +179,25 @@ def base_on_axis(poly: np.ndarray, axis: cKDTree, axis_pts: np.ndarray, reach_m:
     `back_m` beyond its first point, to the axis point nearest that line (a cane leaves the
     wood at a slant, so the foot of the perpendicular from its first point lies off its
     base by up to the cordon's radius over the tangent of the angle)."""
-    acc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
-    k = int(np.clip(np.searchsorted(acc, reach_m), 1, len(poly) - 1))
-    d = poly[k] - poly[0]
+    d = points_at_arc(poly, reach_m) - poly[0]
     n = np.linalg.norm(d)
     if n < 1e-9:
         return axis_pts[axis.query(poly[0])[1]]
-    t = np.arange(0.0, back_m + 1e-12, step_m)
-    ray = poly[0] - np.outer(t, d / n)
+    ray = poly[0] - np.outer(np.arange(0.0, back_m + 1e-12, step_m), d / n)
     dist, j = axis.query(ray)
     return axis_pts[j[int(np.argmin(dist))]]
 
 
 # ---- step 7: attribution ------------------------------------------------------------------
-def attribute(base: np.ndarray, extent: tuple[float, float], margin_m: float = 0.0) -> int:
-    """This vine when the base lies within the cordon's extent along the row, else the side."""
+def attribute(base: np.ndarray, extent: tuple[float, float]) -> int:
+    """This vine when the base lies within the cordon's extent along the row, else the side.
+
+    Only where the cane attaches decides; how (which way it leans at its base) is not used.
+    """
     lo, hi = extent
-    if base[0] < lo - margin_m:
+    if base[0] < lo:
         return LEFT_NEIGHBOUR
-    if base[0] > hi + margin_m:
+    if base[0] > hi:
         return RIGHT_NEIGHBOUR
     return THIS_VINE
 
@@ -263,12 +264,6 @@ class CaneModel:
         return _run(self, skel, points, classes, scan_id)
 
 
-def cane_model(skel: Skeleton, points: np.ndarray | None = None, classes: np.ndarray | None = None,
-               scan_id: str = "", **params) -> VineCanes:
-    """`CaneModel(**params).run(...)`."""
-    return CaneModel(**params).run(skel, points, classes, scan_id)
-
-
 def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCanes:
     if len(skel.edges) == 0:
         raise CaneError("empty skeleton")
@@ -326,11 +321,10 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
                 poly = np.vstack([base, poly])
                 rad = np.concatenate([[rad[0]], rad])
                 edges = np.concatenate([[-1], edges])
-        length = float(np.linalg.norm(np.diff(poly, axis=0), axis=1).sum())
-        if length < p.min_cane_m:
+        w = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+        if w.sum() < p.min_cane_m:
             dropped += 1
             continue
-        w = np.linalg.norm(np.diff(poly, axis=0), axis=1)
         if 2 * np.sum(w * rad) / max(w.sum(), 1e-12) > p.max_diameter_m:
             thick += 1
             continue

@@ -1,6 +1,6 @@
 """The per-cane vine model: canes, their source vine, cut points (results and their JSON form).
 
-A `VineCanes` is what `skeleton.canes.decompose.cane_model` returns for one scan and what
+A `VineCanes` is what `skeleton.canes.CaneModel.run` returns for one scan and what
 `vine skeleton canes` writes (docs/canes.md has the JSON schema robots read). Everything is
 in the dataset's world frame, metres: x along the row, y from the robot towards the vine,
 z up, origin on the ground at this vine's post.
@@ -167,7 +167,8 @@ class VineCanes:
                 "own_length_m": round(sum(c.length_m for c in own), 3),
                 "own_nodes": int(sum(c.n_nodes for c in own)),
                 "cuts": len(self.cuts), "kept_nodes": int(sum(c.keep_nodes for c in self.cuts)),
-                "cordon_extent_x": [round(v, 3) for v in self.cordon_extent_x]}
+                "cordon_extent_x": [round(v, 3) for v in self.cordon_extent_x],
+                "dropped_short": self.dropped_short, "dropped_thick": self.dropped_thick}
 
     def as_dict(self) -> dict:
         return {"schema": SCHEMA, "version": SCHEMA_VERSION, "scan": self.scan_id,

@@ -18,6 +18,8 @@ import numpy as np
 from scipy.cluster.hierarchy import DisjointSet
 from scipy.spatial import cKDTree
 
+from vinedata.geometry import arc_lengths, points_at_arc
+
 from skeleton.model import Skeleton
 
 __all__ = ["Branch", "branches", "drop_barbs", "greedy_pairs", "pair_junctions", "bridge_gaps",
@@ -99,7 +101,6 @@ def drop_barbs(skel: Skeleton, cane: np.ndarray, bases: np.ndarray, barb_m: floa
     return cane
 
 
-
 # ---- step 6: tracing ----------------------------------------------------------------------
 def _direction(skel: Skeleton, nodes: list[int], from_end: bool, reach_m: float,
                skip_m: float = 0.02) -> np.ndarray:
@@ -109,18 +110,23 @@ def _direction(skel: Skeleton, nodes: list[int], from_end: bool, reach_m: float,
     centimetres of every segment towards the junction they share, so the wood's own
     direction shows only a little way off it (short branches: their far half).
     """
-    seq = nodes[::-1] if from_end else nodes
-    p = skel.nodes[seq]
-    acc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
-    total = acc[-1]
-    s1 = min(reach_m, total)
-    s0 = min(skip_m, 0.5 * s1)
-    q = [np.array([np.interp(s_, acc, p[:, k]) for k in range(3)]) for s_ in (s0, s1)]
-    d = q[1] - q[0]
+    p = skel.nodes[nodes[::-1] if from_end else nodes]
+    s1 = min(reach_m, arc_lengths(p)[-1])
+    q0, q1 = points_at_arc(p, [min(skip_m, 0.5 * s1), s1])
+    d = q1 - q0
     n = np.linalg.norm(d)
     if n < 1e-9:
         d, n = p[-1] - p[0], max(np.linalg.norm(p[-1] - p[0]), 1e-12)
     return d / n
+
+
+def _ends_at(brs: list[Branch]) -> dict[int, list[tuple[int, int]]]:
+    """Node -> the (branch, side) ends that meet there."""
+    out: dict[int, list[tuple[int, int]]] = {}
+    for i, b in enumerate(brs):
+        for side in (0, 1):
+            out.setdefault(_end_node(b, side), []).append((i, side))
+    return out
 
 
 def _branch_lengths(skel: Skeleton, brs: list[Branch]) -> np.ndarray:
@@ -171,10 +177,7 @@ def pair_junctions(skel: Skeleton, brs: list[Branch], bases: np.ndarray,
     start. Returns {(branch, side): ((branch, side), node path inside the junction)}.
     """
     length = _branch_lengths(skel, brs)
-    ends_at: dict[int, list[tuple[int, int]]] = {}
-    for i, b in enumerate(brs):
-        for side in (0, 1):
-            ends_at.setdefault(_end_node(b, side), []).append((i, side))
+    ends_at = _ends_at(brs)
     # a cane passing over the cordon is two collinear ends at a base node: they pair too, while
     # canes that start together on a spur leave it side by side (a turn of 90° or more)
     junction = {v for v, es in ends_at.items() if len(es) >= 3 or (bases[v] and len(es) >= 2)}
@@ -247,10 +250,7 @@ def bridge_gaps(skel: Skeleton, brs: list[Branch], links: dict, bases: np.ndarra
     `max_turn_deg`; nearest first, never closing a chain onto itself. Adds to `links`
     (with an empty node path: the bridge is a straight segment).
     """
-    ends_at: dict[int, list[tuple[int, int]]] = {}
-    for i, b in enumerate(brs):
-        for side in (0, 1):
-            ends_at.setdefault(_end_node(b, side), []).append((i, side))
+    ends_at = _ends_at(brs)
     free = [(i, s) for i, b in enumerate(brs) for s in (0, 1)
             if (i, s) not in links and len(ends_at[_end_node(b, s)]) == 1
             and not bases[_end_node(b, s)]]
@@ -293,7 +293,7 @@ def trace_canes(skel: Skeleton, brs: list[Branch], links: dict, bases: np.ndarra
     """
     nb = len(brs)
     seen = np.zeros(nb, bool)
-    chains = []  # list of (ends, [(branch, side entered)])
+    chains = []  # per chain, its branches in order: [(branch, side entered at)]
     for i in range(nb):
         if seen[i]:
             continue
@@ -334,10 +334,7 @@ def trace_canes(skel: Skeleton, brs: list[Branch], links: dict, bases: np.ndarra
                 for v in links[far][1]:
                     junction_nodes.setdefault(v, c)
                 junction_nodes.setdefault(_end_node(brs[b], 1 - side), c)
-    deg_at: dict[int, int] = {}
-    for b in brs:
-        for v in (b.nodes[0], b.nodes[-1]):
-            deg_at[v] = deg_at.get(v, 0) + 1
+    deg_at = {v: len(es) for v, es in _ends_at(brs).items()}
 
     def walk(seq, reverse):
         if reverse:
@@ -429,16 +426,16 @@ def split_kinks(nodes_xyz: np.ndarray, kink_deg: float = 60.0, reach_m: float = 
     p = np.asarray(nodes_xyz, np.float64)
     if len(p) < 3:
         return []
-    acc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
-    cuts = []
-    for i in range(1, len(p) - 1):
-        a = np.array([np.interp(max(acc[i] - reach_m, 0.0), acc, p[:, k]) for k in range(3)])
-        b = np.array([np.interp(min(acc[i] + reach_m, acc[-1]), acc, p[:, k]) for k in range(3)])
-        u, v = p[i] - a, b - p[i]
-        nu, nv = np.linalg.norm(u), np.linalg.norm(v)
-        if nu < 1e-6 or nv < 1e-6:
-            continue
-        if np.degrees(np.arccos(np.clip(u @ v / (nu * nv), -1, 1))) > kink_deg:
-            if not cuts or acc[i] - acc[cuts[-1]] > reach_m:
-                cuts.append(i)
+    acc = arc_lengths(p)
+    inner = p[1:-1]
+    u = inner - points_at_arc(p, acc[1:-1] - reach_m)
+    v = points_at_arc(p, acc[1:-1] + reach_m) - inner
+    nu, nv = np.linalg.norm(u, axis=1), np.linalg.norm(v, axis=1)
+    ok = (nu >= 1e-6) & (nv >= 1e-6)
+    cos = np.einsum("ij,ij->i", u, v) / np.maximum(nu * nv, 1e-12)
+    sharp = ok & (np.degrees(np.arccos(np.clip(cos, -1, 1))) > kink_deg)
+    cuts: list[int] = []
+    for i in np.nonzero(sharp)[0] + 1:  # one cut per kink, not one per vertex around it
+        if not cuts or acc[i] - acc[cuts[-1]] > reach_m:
+            cuts.append(int(i))
     return cuts

@@ -103,7 +103,7 @@ def scan_job(job):
     from skeleton.canes import CaneModel, make_rule
     from skeleton.io import load_batch_skeleton
 
-    skeletons, sid, method, clouds, model_params, rule_name, rule_params, pw = job
+    skeletons, sid, method, clouds, model_params, rule_name, rule_params, pw, want_points = job
     try:
         import time
 
@@ -121,7 +121,8 @@ def scan_job(job):
         t0 = time.perf_counter()
         vc = CaneModel(**model_params).run(sk, pts, cls, scan_id=sid)
         vc = make_rule(rule_name, **rule_params).apply(vc, pw)
-        return sid, vc, None, time.perf_counter() - t0, pts
+        # the points travel back to the main process only to be drawn
+        return sid, vc, None, time.perf_counter() - t0, pts if want_points else None
     except VineError as e:
         return sid, None, str(e), 0.0, None
 
@@ -202,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
             failed[sid] = f"no predicted pruning weight in {args.pruning_weights}"
             continue
         jobs.append((str(skeletons), sid, args.method, clouds, model_params, args.rule,
-                     rule_params, pw))
+                     rule_params, pw, fig_dir is not None))
     models, seconds = [], []
     if fig_dir:
         fig_dir.mkdir(parents=True, exist_ok=True)

@@ -197,7 +197,8 @@ def evaluate_scan(job: ScanJob) -> tuple[list[dict], list[dict], list[str]]:
         scan = ds.scan(sid)
         cloud = load_scan_cloud(job.clouds, sid)
         points = _skeleton_input(cloud)
-        point_classes = cloud.classes[np.isin(cloud.classes, (F.CANE, F.CORDON))]
+        point_classes = cloud.classes[np.isin(cloud.classes, (F.CANE, F.CORDON))] \
+            if job.canes else None
         views = list(scan_views(scan, poses=_poses(scan, cloud, job.poses), masks_path=job.masks,
                                 mask_classes=job.mask_classes,
                                 with_images=job.overlay_dir is not None))
