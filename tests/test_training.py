@@ -73,6 +73,118 @@ def test_f1_of_a_class_predicted_but_absent_from_truth_is_zero():
     assert float(s["macro_f1"]) == 0.5
 
 
+# -- losses and class imbalance -------------------------------------------------------------
+
+def test_auto_class_weights_are_inverse_sqrt_share_mean_one_and_capped():
+    from training.module import MAX_AUTO_WEIGHT, auto_class_weights
+
+    w = auto_class_weights([900, 100, 0, 1])
+    # shares 0.9, 0.1, -, 0.001 -> 1/sqrt 1.054, 3.162, 31.62; the last capped at 10 x 1.054
+    raw = np.array([0.9, 0.1, 0.001]) ** -0.5
+    raw[2] = MAX_AUTO_WEIGHT * raw[0]
+    np.testing.assert_allclose([w[0], w[1], w[3]], raw / raw.mean(), atol=1e-4)
+    assert w[3] / w[0] == pytest.approx(MAX_AUTO_WEIGHT, rel=1e-3)
+    assert w[2] == 1.0  # never seen
+    w = auto_class_weights([10, 10, 10, 10, 10, 10])
+    assert w == [1.0] * 6
+
+
+def test_losses_on_a_known_case():
+    from training.module import dice_loss, focal_loss
+
+    mask = torch.tensor([[[0, 1], [1, 255]]])  # three labelled pixels
+    perfect = torch.full((1, 2, 2, 2), -20.0)
+    perfect[0, 0, 0, 0] = perfect[0, 1, 0, 1] = perfect[0, 1, 1, 0] = 20.0
+    assert float(dice_loss(perfect, mask, None)) == pytest.approx(0.0, abs=1e-6)
+    assert float(focal_loss(perfect, mask, None, 2.0)) == pytest.approx(0.0, abs=1e-6)
+    flat = torch.zeros(1, 2, 2, 2)  # p = 0.5 everywhere
+    # focal: (1 - 0.5)^2 * log 2 per pixel; gamma 0 is cross-entropy
+    assert float(focal_loss(flat, mask, None, 2.0)) == pytest.approx(0.25 * np.log(2))
+    assert float(focal_loss(flat, mask, None, 0.0)) == pytest.approx(
+        float(torch.nn.functional.cross_entropy(flat, mask, ignore_index=255)))
+    # dice per class: class 0: inter 0.5, sums 1.5 + 1 -> (1 + 1)/(2.5 + 1);
+    # class 1: inter 1.0, sums 1.5 + 2 -> (2 + 1)/(3.5 + 1); the ignored pixel counts nowhere
+    d0, d1 = 2 / 3.5, 3 / 4.5
+    assert float(dice_loss(flat, mask, None)) == pytest.approx(1 - (d0 + d1) / 2)
+    w = torch.tensor([3.0, 1.0])
+    assert float(dice_loss(flat, mask, w)) == pytest.approx((3 * (1 - d0) + (1 - d1)) / 4)
+    # weighted focal: pixel weights 3, 1, 1
+    assert float(focal_loss(flat, mask, w, 2.0)) == pytest.approx(0.25 * np.log(2))
+
+
+@pytest.mark.parametrize("loss", ["ce", "focal", "dice", "ce+dice"])
+def test_every_loss_trains_a_step_and_ignores_unlabelled_pixels(loss):
+    from training.module import SegModule
+
+    torch.manual_seed(0)
+    m = SegModule(arch="unet", arch_kwargs={"base": 4, "depth": 2}, loss=loss,
+                  class_weights=[1, 2, 2, 4, 4, 4])
+    x = torch.randint(0, 255, (2, 3, 16, 16), dtype=torch.uint8)
+    y = torch.randint(0, 6, (2, 16, 16))
+    logits = m(x)
+    base = m.loss(logits, y)
+    assert torch.isfinite(base) and base > 0
+    y2 = y.clone()
+    y2[:, :4] = 255
+    changed = logits.detach().clone()
+    changed[:, :, :4] = torch.randn_like(changed[:, :, :4]) * 5  # only on ignored pixels
+    assert float(m.loss(changed, y2)) == pytest.approx(float(m.loss(logits.detach(), y2)), rel=1e-5)
+    base.backward()
+    assert all(p.grad is not None for p in m.net.parameters())
+
+
+def test_rare_crops_hold_a_rare_class_pixel_in_the_kept_centre():
+    from training.data import crop_around
+
+    image = torch.zeros(3, 100, 120, dtype=torch.uint8)
+    mask = torch.zeros(100, 120, dtype=torch.int64)
+    mask[95:100, 0:3] = F.POST  # a corner: the window must be padded
+    g = torch.Generator().manual_seed(0)
+    for _ in range(30):
+        img, m = crop_around(image, mask, [F.POST, F.LEAF], 48, 32, g)
+        assert img.shape == (3, 48, 48) and m.shape == (48, 48)
+        centre = m[8:40, 8:40]
+        assert (centre == F.POST).any()
+        assert (m == 255).any()  # outside the image
+    assert crop_around(image, torch.zeros_like(mask), [F.POST], 48, 32, g) is None
+
+
+def test_rare_crop_share_raises_the_share_of_crops_showing_a_rare_class(tiny4):
+    from training.data import VineDataModule
+
+    def share(p):
+        torch.manual_seed(0)
+        dm = VineDataModule(str(tiny4), scale=1.0, crop=8, augment="none", rare_crops=p,
+                            rare_classes=("cordon",), split_by="image")
+        dm.setup("fit")
+        ds = dm.sets["train"]
+        hits = [bool((ds[i % len(ds)]["mask"] == F.CORDON).any()) for i in range(60)]
+        return np.mean(hits)
+
+    assert share(1.0) == 1.0  # every tiny4 image shows the cordon
+    assert share(0.0) < 0.5  # random 8 px crops of 32x40 images: 0.2 measured
+    counts = VineDataModule(str(tiny4), scale=1.0).class_pixel_counts("train")
+    assert len(counts) == 6 and counts[F.CORDON] > 0 and counts[F.BACKGROUND] > counts[F.CORDON]
+
+
+def test_auto_weights_are_set_from_the_training_split_at_fit(tiny4, tmp_path):
+    from training.data import VineDataModule
+    from training.lightning import run_lightning
+    from training.module import auto_class_weights
+
+    root = tmp_path / "auto"
+    cli = run_lightning(fit_args(tiny4, root, epochs=1, name="auto")[1:]
+                        + ["--model.class_weights", "auto", "--model.loss", "ce+dice",
+                           "--trainer.limit_train_batches", "1",
+                           "--trainer.limit_val_batches", "1"], run=False)
+    assert cli.model.class_weights is None  # set at fit, from the split
+    cli.trainer.fit(cli.model, datamodule=cli.datamodule)
+    dm = VineDataModule(str(tiny4), scale=1.0, split_by=cli.datamodule.split_by)
+    expect = auto_class_weights(dm.class_pixel_counts("train"))
+    np.testing.assert_allclose(cli.model.class_weights.tolist(), expect, rtol=1e-6)
+    assert expect[F.POST] > expect[F.BACKGROUND]
+
+
 # -- split -------------------------------------------------------------------------------------
 
 def test_split_is_seeded_70_20_10_and_disjoint():
@@ -229,6 +341,16 @@ def test_ddp_fit_launches_two_cpu_ranks_and_writes_one_checkpoint_folder(tiny4, 
      r"^--trainer.devices 4096: this machine has \d+ CPU cores?; use at most \d+$"),
     (["fit", "--data.path", "{tiny4}", "--trainer.devices", "0"],
      r"^--trainer.devices 0: give a positive number of devices$"),
+    # a bad model or loss option, before any DDP rank is started
+    (["fit", "--data.path", "{tiny4}", "--trainer.devices", "2", "--trainer.strategy", "ddp",
+      "--model.loss", "lovasz"], r"^unknown loss 'lovasz'; choose from ce, focal, dice, ce\+dice$"),
+    (["fit", "--data.path", "{tiny4}", "--trainer.devices", "2", "--trainer.strategy", "ddp",
+      "--model.class_weights", "[1, 2, 3]"], r"^class_weights has 3 values for 6 classes$"),
+    (["fit", "--data.path", "{tiny4}", "--model.class_weights", "[1, 1, 1, -1, 1, 1]"],
+     r"^class_weights must be finite, non-negative"),
+    (["fit", "--data.path", "{tiny4}", "--model.arch", "vgg"], r"unknown .*'vgg'"),
+    (["fit", "--data.path", "{tiny4}", "--data.rare_classes", "[trunk]"],
+     r"^unknown class 'trunk' in rare_classes; choose from background, cane"),
 ])
 def test_lightningcli_errors_are_one_line_naming_the_option(argv, line, tiny4, tmp_path, capsys):
     """jsonargparse's usage screens and config keys (`predict.out`) become one line."""
@@ -379,17 +501,42 @@ def test_predict_file_matches_model_output(tiny4, tmp_path):
     np.testing.assert_array_equal(read_masks(out, "scan001", "side")[3], ref)
 
 
-@pytest.mark.slow  # two more fits (~30 s on the shared machine); `make test-all` runs it
-def test_compare_writes_table_and_figure(tiny4, tmp_path):
+def test_compare_summary_is_mean_and_sd_over_seeds_without_absent_classes():
+    from training.compare import best, summarise
+
+    def row(model, seed, cane, macro, post):
+        return {"model": model, "augment": "none", "seed": seed, "steps": 10,
+                "train_seconds": 1.0, "f1_cane": cane, "macro_f1": macro, "f1_post": post}
+
+    rows = [row("unet", 0, 0.9, 0.5, float("nan")), row("unet", 1, 0.8, 0.7, 0.6),
+            row("fcn", 0, 0.4, 0.8, 0.9), row("fcn", 1, 0.6, 0.8, 0.7)]
+    s = {x["model"]: x for x in summarise(rows)}
+    assert s["unet"]["f1_cane"] == pytest.approx(0.85)
+    assert s["unet"]["f1_cane_sd"] == pytest.approx(np.std([0.9, 0.8], ddof=1))
+    assert s["unet"]["f1_post"] == pytest.approx(0.6) and s["unet"]["f1_post_n"] == 1
+    assert np.isnan(s["unet"]["f1_post_sd"])
+    assert best(list(s.values()), "macro_f1")["model"] == "fcn"
+    assert best(list(s.values()), "f1_cane")["model"] == "unet"
+
+
+@pytest.mark.slow  # four tiny fits (~40 s on the shared machine); `make test-all` runs it
+def test_compare_runs_seeds_at_equal_steps_and_writes_table_and_figure(tiny4, tmp_path):
     from training.cli import main
 
     assert main(["compare", str(tiny4), str(tmp_path / "cmp"), "--models", "unet", "--augment", "none",
-                 "geometric", "--epochs", "1", "--", *QUICK]) == 0
-    rows = (tmp_path / "cmp/results.csv").read_text().splitlines()
-    assert len(rows) == 3 and rows[0].startswith("model,augment")
+                 "geometric", "--seeds", "2", "--steps", "3", "--", *QUICK]) == 0
+    import csv
+
+    rows = list(csv.DictReader(open(tmp_path / "cmp/results.csv")))
+    assert len(rows) == 4 and {r["seed"] for r in rows} == {"0", "1"}
+    assert {r["steps"] for r in rows} == {"3"}  # the same budget for every run
     md = (tmp_path / "cmp/results.md").read_text()
-    assert "| unet | geometric |" in md and "cane" in md
+    assert "| unet | geometric | 2 |" in md and "best on macro F1" in md and " ± " in md
     assert (tmp_path / "cmp/f1.png").stat().st_size > 5000
+    # two seeds of one run differ (they are different trainings), the split does not
+    a, b = (json.loads((tmp_path / f"cmp/runs/unet-none-s{i}/result.json").read_text())
+            for i in (0, 1))
+    assert a["n_test_images"] == b["n_test_images"] and a["best_ckpt"] != b["best_ckpt"]
     with pytest.raises(VineError, match="unknown model"):
         main(["compare", str(tiny4), str(tmp_path / "cmp2"), "--models", "vgg"])
 

@@ -44,6 +44,17 @@ def preset(name: str) -> list[v2.Transform]:
             "both": geometric() + photometric()}[name]
 
 
+def _warps(ts: list) -> bool:
+    return bool(ts) and any(not isinstance(t, v2.ColorJitter) for t in ts)
+
+
+def first_crop_size(name: str, crop: int | None) -> int:
+    """The side of the first random crop `train_transform(name, crop)` takes (0: none)."""
+    if not crop:
+        return 0
+    return int(1.5 * crop) if _warps(preset(name)) else int(crop)
+
+
 def train_transform(name: str, crop: int | None) -> v2.Compose:
     """A random crop of `crop` x `crop` (padded with 255 where the image is smaller) with the
     preset applied.
@@ -54,8 +65,8 @@ def train_transform(name: str, crop: int | None) -> v2.Compose:
     """
     ts = preset(name)
     if crop:
-        if ts and any(not isinstance(t, v2.ColorJitter) for t in ts):
-            ts = [v2.RandomCrop(int(1.5 * crop), pad_if_needed=True, fill=FILL), *ts,
+        if _warps(ts):
+            ts = [v2.RandomCrop(first_crop_size(name, crop), pad_if_needed=True, fill=FILL), *ts,
                   v2.CenterCrop(crop)]
         else:
             ts.append(v2.RandomCrop(crop, pad_if_needed=True, fill=FILL))

@@ -6,6 +6,11 @@ stricter test on synthetic scans whose seven positions overlap). The split is wr
 `split.json` in the run's log folder and saved in every checkpoint (`state_dict`), and a
 resumed run refuses a different split. Images are downscaled by `scale` on reading and
 training crops are `crop` pixels square, which is what makes CPU training feasible.
+
+Rare classes (post, cordon, leaf, sign: a few per cent of the pixels or less) are seen in
+few random crops; with `rare_crops` = p a training crop is, with probability p, placed
+around a random pixel of one of the `rare_classes` present in the image (the class drawn
+uniformly among them), so every batch shows their edges.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from vinedata.errors import VineError
 from vinedata.store import VineFile
 from vinedata.torch_data import ImageRef, LabelledImages, ScanImages, labelled_images
 
-from training.augment import PRESETS, apply, train_transform
+from training.augment import PRESETS, apply, first_crop_size, train_transform
 
 STAGES = ("train", "val", "test")
 
@@ -54,17 +59,52 @@ def split_images(refs: list[ImageRef], fractions=(0.7, 0.2, 0.1), seed: int = 0,
     return {k: [r for r in refs if r.scan_id in {units[i] for i in idx}] for k, idx in parts.items()}
 
 
-class Transformed(Dataset):
-    """A LabelledImages dataset with a v2 transform applied to image and mask together."""
+def crop_around(image: torch.Tensor, mask: torch.Tensor, classes: list[int], size: int,
+                keep: int, generator: torch.Generator | None = None):
+    """A `size` x `size` window of image (3,H,W) and mask (H,W) holding a random pixel of one
+    of `classes` (drawn uniformly among those present) within its central `keep` x `keep`
+    part (what a later centre crop keeps); padded with 0 / 255 at the image border. None
+    when no pixel of `classes` is in the mask."""
+    present = [c for c in classes if bool((mask == c).any())]
+    if not present:
+        return None
+    c = present[int(torch.randint(len(present), (1,), generator=generator))]
+    ys, xs = torch.nonzero(mask == c, as_tuple=True)
+    k = int(torch.randint(len(ys), (1,), generator=generator))
+    # the pixel lands uniformly inside the kept centre: offset in [-(keep-1)/2, (keep-1)/2]
+    off = torch.randint(keep, (2,), generator=generator) - (keep - 1) // 2
+    y0 = int(ys[k]) - size // 2 + int(off[0])
+    x0 = int(xs[k]) - size // 2 + int(off[1])
+    h, w = mask.shape
+    pad = (max(0, -x0), max(0, x0 + size - w), max(0, -y0), max(0, y0 + size - h))
+    if any(pad):
+        image = Fn.pad(image, pad, value=0)
+        mask = Fn.pad(mask, pad, value=F.UNLABELLED)
+        y0, x0 = y0 + pad[2], x0 + pad[0]
+    return image[:, y0:y0 + size, x0:x0 + size], mask[y0:y0 + size, x0:x0 + size]
 
-    def __init__(self, ds: LabelledImages, transform=None):
+
+class Transformed(Dataset):
+    """A LabelledImages dataset with a v2 transform applied to image and mask together;
+    with `rare_crops` > 0, that share of items is first cut around a rare-class pixel to the
+    size of the transform's first random crop (`pre_crop`, which then has nothing to move)."""
+
+    def __init__(self, ds: LabelledImages, transform=None, rare_crops: float = 0.0,
+                 rare_classes: list[int] = (), pre_crop: int = 0, keep: int = 0):
         self.ds, self.transform = ds, transform
+        self.rare_crops, self.rare_classes = float(rare_crops), list(rare_classes)
+        self.pre_crop, self.keep = int(pre_crop), int(keep or pre_crop)
 
     def __len__(self) -> int:
         return len(self.ds)
 
     def __getitem__(self, i: int) -> dict:
         item = self.ds[i]
+        if self.rare_crops > 0 and self.pre_crop and float(torch.rand(())) < self.rare_crops:
+            cut = crop_around(item["image"], item["mask"], self.rare_classes, self.pre_crop,
+                              self.keep)
+            if cut is not None:
+                item["image"], item["mask"] = cut
         item["image"], item["mask"] = apply(self.transform, item["image"], item["mask"])
         return item
 
@@ -100,13 +140,23 @@ class VineDataModule(L.LightningDataModule):
         split_by: "image" (the paper) or "scan".
         pairs: which camera pairs' images to use.
         predict_scans: scans to predict (all when empty).
+        rare_crops: share of training crops placed around a pixel of a rare class (0..1).
+        rare_classes: the classes those crops look for (names).
     """
 
     def __init__(self, path: str, scale: float = 0.5, crop: int = 128, augment: str = "geometric",
                  batch_size: int = 8, num_workers: int = 0, seed: int = 0,
                  split: tuple[float, float, float] = (0.7, 0.2, 0.1), split_by: str = "image",
-                 pairs: tuple[str, ...] = F.PAIRS, predict_scans: list[str] | None = None):
+                 pairs: tuple[str, ...] = F.PAIRS, predict_scans: list[str] | None = None,
+                 rare_crops: float = 0.0,
+                 rare_classes: tuple[str, ...] = ("cordon", "post", "leaf", "sign")):
         super().__init__()
+        if not 0 <= rare_crops <= 1:
+            raise VineError(f"rare_crops must be a share in [0, 1], got {rare_crops}")
+        unknown = [c for c in rare_classes if c not in F.CLASSES]
+        if unknown:
+            raise VineError(f"unknown class {unknown[0]!r} in rare_classes; choose from "
+                            f"{', '.join(F.CLASSES)}")
         if augment not in PRESETS:
             raise VineError(f"unknown augmentation preset {augment!r}; choose from {', '.join(PRESETS)}")
         bad = [p for p in pairs if p not in F.PAIRS]
@@ -118,6 +168,8 @@ class VineDataModule(L.LightningDataModule):
         self.batch_size, self.num_workers, self.seed = int(batch_size), int(num_workers), int(seed)
         self.fractions, self.split_by, self.pairs = tuple(split), split_by, tuple(pairs)
         self.predict_scans = list(predict_scans or [])
+        self.rare_crops = float(rare_crops)
+        self.rare_classes = [F.CLASSES.index(c) for c in rare_classes]
         self.split: dict[str, list[ImageRef]] | None = None
         self._restored: dict | None = None
 
@@ -163,7 +215,10 @@ class VineDataModule(L.LightningDataModule):
         kw = dict(path=self.path, scale=self.scale)
         self.sets = {
             "train": Transformed(LabelledImages(refs=split["train"], **kw),
-                                 train_transform(self.augment, self.crop)),
+                                 train_transform(self.augment, self.crop),
+                                 rare_crops=self.rare_crops, rare_classes=self.rare_classes,
+                                 pre_crop=first_crop_size(self.augment, self.crop),
+                                 keep=self.crop),
             "val": Transformed(LabelledImages(refs=split["val"], **kw)) if split["val"] else None,
             "test": Transformed(LabelledImages(refs=split["test"], **kw)) if split["test"] else None,
         }
@@ -171,6 +226,16 @@ class VineDataModule(L.LightningDataModule):
         if log_dir and (self.trainer is None or self.trainer.is_global_zero):
             Path(log_dir).mkdir(parents=True, exist_ok=True)
             (Path(log_dir) / "split.json").write_text(json.dumps(rec, indent=1))
+
+    def class_pixel_counts(self, stage: str = "train", num_classes: int = len(F.CLASSES)) -> list[int]:
+        """Labelled pixels per class in one part of the split (at the training scale)."""
+        counts = np.zeros(num_classes, np.int64)
+        ds = LabelledImages(self.path, refs=self.make_split()[stage], scale=self.scale)
+        for ref in ds.refs:
+            _, mask = ds.read(ref)
+            m = mask[mask != F.UNLABELLED]
+            counts += np.bincount(m.ravel(), minlength=num_classes)[:num_classes]
+        return counts.tolist()
 
     # -- loaders ----------------------------------------------------------------------------
     def _loader(self, ds, batch_size: int, shuffle: bool) -> DataLoader:

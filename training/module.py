@@ -1,4 +1,12 @@
-"""The LightningModule: any registered architecture, cross-entropy, F1/IoU per class.
+"""The LightningModule: any registered architecture, a named loss, F1/IoU per class.
+
+Losses (`loss`, a named option of every config), all ignoring unlabelled (255) pixels:
+`ce` cross-entropy; `focal` (Lin et al. 2017, gamma `focal_gamma`); `dice` soft Dice over
+the batch, one score per class averaged (Milletari et al. 2016); `ce+dice` their sum.
+Class imbalance (the post and cordon are a few per cent of the pixels, leaves well under
+one) is met by `class_weights`: a list, one per class, or `"auto"` — 1/sqrt of each class's
+pixel share in the training split, at most `MAX_AUTO_WEIGHT` times the smallest, scaled to
+mean 1 over the classes seen — used by `ce` and `focal` per pixel and by `dice` per class.
 
 Metrics come from one torchmetrics `MulticlassStatScores` per stage (tp, fp, fn per class,
 summed over the epoch and over devices): F1 = 2tp / (2tp + fp + fn), IoU = tp / (tp + fp +
@@ -24,6 +32,51 @@ from training.models import create_model
 STAGES = ("fit_", "val_", "test_")  # ModuleDict keys ("train" is a Module attribute)
 STAGE_KEY = {"train": "fit_", "val": "val_", "test": "test_"}
 MEAN, STD = 0.5, 0.25  # of uint8/255 images; fixed so a checkpoint needs no dataset statistics
+LOSSES = ("ce", "focal", "dice", "ce+dice")
+AUTO_WEIGHTS = "auto"
+MAX_AUTO_WEIGHT = 10.0
+
+
+def auto_class_weights(counts) -> list[float]:
+    """Per-class weights from training pixel counts: 1/sqrt(share), at most MAX_AUTO_WEIGHT
+    times the smallest (a class of a few hundred pixels must not drown the others), then
+    mean 1 over the classes seen; a class never seen gets 1 (it has no pixel to weigh)."""
+    c = torch.as_tensor(counts, dtype=torch.float64)
+    seen = c > 0
+    if not seen.any():
+        return [1.0] * len(c)
+    w = torch.ones_like(c)
+    raw = (c[seen] / c[seen].sum()).rsqrt()
+    raw = raw.clamp(max=MAX_AUTO_WEIGHT * raw.min())
+    w[seen] = raw / raw.mean()
+    return [round(float(v), 4) for v in w]
+
+
+def focal_loss(logits: torch.Tensor, mask: torch.Tensor, weight: torch.Tensor | None,
+               gamma: float, ignore: int = F.UNLABELLED) -> torch.Tensor:
+    """Mean focal loss -w_c (1 - p_t)^gamma log p_t over the labelled pixels."""
+    valid = mask != ignore
+    target = torch.where(valid, mask, 0)
+    logp = Fn.log_softmax(logits, 1).gather(1, target[:, None])[:, 0]
+    loss = -((1 - logp.exp()) ** gamma) * logp
+    w = weight[target] if weight is not None else torch.ones_like(loss)
+    w = w * valid
+    return (loss * w).sum() / w.sum().clamp(min=1e-8)
+
+
+def dice_loss(logits: torch.Tensor, mask: torch.Tensor, weight: torch.Tensor | None,
+              ignore: int = F.UNLABELLED, smooth: float = 1.0) -> torch.Tensor:
+    """1 - soft Dice per class over the labelled pixels of the batch, (weighted) mean over
+    classes; `smooth` keeps a class absent from the batch near 1 when it is not predicted."""
+    c = logits.shape[1]
+    valid = (mask != ignore)[:, None]
+    prob = logits.softmax(1) * valid
+    onehot = Fn.one_hot(torch.where(valid[:, 0], mask, 0), c).permute(0, 3, 1, 2) * valid
+    inter = (prob * onehot).sum((0, 2, 3))
+    denom = prob.sum((0, 2, 3)) + onehot.sum((0, 2, 3))
+    dice = (2 * inter + smooth) / (denom + smooth)
+    w = weight if weight is not None else torch.ones_like(dice)
+    return ((1 - dice) * w).sum() / w.sum()
 
 
 def scores_from_stats(stats: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -49,7 +102,10 @@ class SegModule(L.LightningModule):
         arch_kwargs: extra arguments of the architecture (e.g. {"base": 16}).
         lr: AdamW learning rate (cosine-annealed over max_epochs).
         weight_decay: AdamW weight decay.
-        class_weights: optional cross-entropy weight per class.
+        loss: one of LOSSES (ce, focal, dice, ce+dice).
+        class_weights: a weight per class, or "auto" (from the training split's pixel
+            counts, at the start of a fit); None = unweighted.
+        focal_gamma: the focal loss's focusing exponent.
         input_scale: the downscaling the model was trained at; predict applies it to
             full-size images and upsamples the logits back.
         class_names: names for the logs (the vinedata classes by default).
@@ -60,19 +116,40 @@ class SegModule(L.LightningModule):
 
     def __init__(self, arch: str = "unet", num_classes: int = len(F.CLASSES),
                  arch_kwargs: dict | None = None, lr: float = 2e-3, weight_decay: float = 1e-4,
-                 class_weights: list[float] | None = None, input_scale: float = 0.5,
+                 loss: str = "ce", class_weights: list[float] | str | None = None,
+                 focal_gamma: float = 2.0, input_scale: float = 0.5,
                  class_names: list[str] | None = None, init_weights: str | None = None):
         super().__init__()
+        from vinedata.errors import VineError
+
+        if loss not in LOSSES:
+            raise VineError(f"unknown loss {loss!r}; choose from {', '.join(LOSSES)}")
+        if isinstance(class_weights, str) and class_weights != AUTO_WEIGHTS:
+            raise VineError(f"class_weights must be a list of {num_classes} numbers or "
+                            f"{AUTO_WEIGHTS!r}, got {class_weights!r}")
+        if isinstance(class_weights, (list, tuple)):
+            if len(class_weights) != num_classes:
+                raise VineError(f"class_weights has {len(class_weights)} values for "
+                                f"{num_classes} classes")
+            if not all(math.isfinite(v) and v >= 0 for v in class_weights) \
+                    or not any(v > 0 for v in class_weights):
+                raise VineError(f"class_weights must be finite, non-negative and not all "
+                                f"zero, got {list(class_weights)}")
+        if not (math.isfinite(focal_gamma) and focal_gamma >= 0):
+            raise VineError(f"focal_gamma must be >= 0, got {focal_gamma}")
         self.save_hyperparameters()
-        self.net = create_model(arch, num_classes, **(arch_kwargs or {}))
+        # channels-last convolutions: 2x faster inference and ~15 % faster training on CPU
+        # (oneDNN), the same numbers; the state dict does not change
+        self.net = create_model(arch, num_classes, **(arch_kwargs or {})).to(
+            memory_format=torch.channels_last)
         if init_weights:
             self._load_initial(init_weights)
         self.stride = int(getattr(self.net, "stride", 32))
         self.class_names = list(class_names or (F.CLASSES if num_classes == len(F.CLASSES)
                                                 else [f"class{i}" for i in range(num_classes)]))
-        if class_weights is not None and len(class_weights) != num_classes:
-            raise ValueError(f"class_weights has {len(class_weights)} values for {num_classes} classes")
-        w = torch.tensor(class_weights, dtype=torch.float32) if class_weights else None
+        w = (torch.tensor(class_weights, dtype=torch.float32)
+             if isinstance(class_weights, (list, tuple)) else None)
+        # "auto" weights are set by setup("fit") from the training split
         self.register_buffer("class_weights", w, persistent=False)
         self.stats = nn.ModuleDict({s: MulticlassStatScores(num_classes, average=None,
                                                              ignore_index=F.UNLABELLED)
@@ -102,12 +179,28 @@ class SegModule(L.LightningModule):
         ph, pw = (-h) % self.stride, (-w) % self.stride
         if ph or pw:  # every architecture downsamples by `stride`; pad, then crop the logits
             x = Fn.pad(x, (0, pw, 0, ph), mode="replicate")
-        return self.net(x)[..., :h, :w]
+        out = self.net(x.contiguous(memory_format=torch.channels_last))
+        return out[..., :h, :w].contiguous()
+
+    def setup(self, stage: str) -> None:
+        if stage == "fit" and self.hparams.class_weights == AUTO_WEIGHTS:
+            dm = self.trainer.datamodule if self.trainer is not None else None
+            if dm is None or not hasattr(dm, "class_pixel_counts"):
+                raise ValueError('class_weights "auto" needs a datamodule with class_pixel_counts')
+            w = auto_class_weights(dm.class_pixel_counts("train", len(self.class_names)))
+            self.class_weights = torch.tensor(w, dtype=torch.float32, device=self.device)
+            self.auto_weights = dict(zip(self.class_names, w))
 
     def loss(self, logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         if not (mask != F.UNLABELLED).any():  # a crop with no labelled pixel: nothing to learn
             return logits.sum() * 0.0
-        return Fn.cross_entropy(logits, mask, weight=self.class_weights, ignore_index=F.UNLABELLED)
+        kind, w = self.hparams.loss, self.class_weights
+        if kind == "focal":
+            return focal_loss(logits, mask, w, self.hparams.focal_gamma)
+        if kind == "dice":
+            return dice_loss(logits, mask, w)
+        ce = Fn.cross_entropy(logits, mask, weight=w, ignore_index=F.UNLABELLED)
+        return ce + dice_loss(logits, mask, w) if kind == "ce+dice" else ce
 
     # -- steps --------------------------------------------------------------------------------
     def _step(self, batch: dict, stage: str) -> torch.Tensor:

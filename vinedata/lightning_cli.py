@@ -101,12 +101,16 @@ def run_cli(cli_class, model_class, datamodule_class, argv: Sequence[str], prog:
 
 def adamw_cosine(module) -> dict:
     """`configure_optimizers` of our LightningModules: AdamW (the module's `lr`,
-    `weight_decay` hyper-parameters), cosine-annealed over the trainer's max_epochs."""
+    `weight_decay` hyper-parameters), cosine-annealed over the trainer's max_epochs, or over
+    its max_steps (step by step) when a step budget is set."""
     import torch
 
     hp = module.hparams
     opt = torch.optim.AdamW(module.parameters(), lr=hp.lr, weight_decay=hp.weight_decay)
     trainer = module._trainer
+    if trainer is not None and trainer.max_steps and trainer.max_steps > 0:
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=trainer.max_steps)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
     epochs = trainer.max_epochs if trainer is not None and trainer.max_epochs else 100
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs))
     return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}

@@ -20,6 +20,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--models", nargs="+", default=list(MODELS))
     p.add_argument("--augment", nargs="+", default=["geometric"],
                    help="presets: none geometric photometric both")
+    p.add_argument("--seeds", type=int, default=3,
+                   help="training seeds per model x preset (0..N-1; the split stays the same)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="equal optimizer-step budget for every run (max_steps; default: the "
+                        "config's epochs)")
     p.add_argument("--variant", default="quick", choices=["quick", "full"])
     p.add_argument("--epochs", type=int, default=None, help="override max_epochs")
     p.add_argument("--verbose", action="store_true",
@@ -36,14 +41,22 @@ def run(args: argparse.Namespace) -> int:
     from training.compare import compare
 
     quiet_lightning(args.verbose)
+    from training.compare import best, summarise
+
     rows = compare(args.data, args.out, args.models, args.augment, args.variant, args.epochs,
-                   args.passthrough)
+                   args.passthrough, seeds=args.seeds, steps=args.steps)
     out = Path(args.out)
     if args.json:
         # keys: docs/json.md
         print_json({"out": str(out), "results_csv": str(out / "results.csv"),
                     "results_md": str(out / "results.md"), "figure": str(out / "f1.png"),
-                    "runs": rows})
+                    "summary": (summary := summarise(rows)),
+                    "best_macro_f1": _pick(best(summary, "macro_f1")),
+                    "best_cane_f1": _pick(best(summary, "f1_cane")), "runs": rows})
     else:
         sys.stdout.write((out / "results.md").read_text())
     return 0
+
+
+def _pick(s: dict | None) -> dict | None:
+    return None if s is None else {"model": s["model"], "augment": s["augment"]}

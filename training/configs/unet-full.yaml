@@ -19,11 +19,14 @@ model:
   arch_kwargs: {base: 32, depth: 4}
   lr: 0.002
   weight_decay: 1.0e-4
+  loss: ce+dice
+  class_weights: null
   input_scale: 1.0
 data:
   scale: 1.0
   crop: 512
   augment: geometric
+  rare_crops: 0.5
   batch_size: 8
   num_workers: 8
   seed: 0

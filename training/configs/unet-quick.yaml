@@ -17,11 +17,14 @@ model:
   arch_kwargs: {base: 8, depth: 4}
   lr: 0.002
   weight_decay: 1.0e-4
+  loss: ce+dice
+  class_weights: null
   input_scale: 0.5
 data:
   scale: 0.5
   crop: 128
   augment: geometric
+  rare_crops: 0.5
   batch_size: 8
   num_workers: 0
   seed: 0
