@@ -134,7 +134,7 @@ def main() -> int:
         data = a.data or held_out(work, a.scans, a.seed, a.preset)
         masks = work / "heldout-masks.h5"
         t = time.perf_counter()
-        predict_file(a.ckpt, data, masks, overwrite=True, progress=True)
+        predict_file(a.ckpt, data, masks, overwrite=True, progress=not a.json)
         predict_s = time.perf_counter() - t
         scores = mask_scores(data, masks)
         ms = forward_ms(a.ckpt, data, a.repeat, a.threads)

@@ -83,8 +83,8 @@ def test_init_weights_starts_from_a_checkpoints_network(tmp_path):
     m = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 4}, init_weights=str(path))
     assert all(torch.equal(a, b) for a, b in zip(m.net.state_dict().values(),
                                                  src.net.state_dict().values()))
-    shipped = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 4}, init_weights="unet-synth")
-    fresh = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 4})
+    shipped = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 5}, init_weights="unet-synth")
+    fresh = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 5})
     assert not torch.equal(shipped.net.state_dict()[next(iter(fresh.net.state_dict()))],
                            fresh.net.state_dict()[next(iter(fresh.net.state_dict()))])
     with pytest.raises(ValueError, match="does not match"):

@@ -660,3 +660,14 @@ def test_run_group_hands_what_follows_dashes_to_a_passthrough_command(tmp_path, 
     assert run_group("t", "", cmds, ["echo", "x", "--n", "3", "--", "--n", "4", "y"]) == 0
     assert run_group("t", "", cmds, ["echo", "x"]) == 0
     assert echo_cmd.seen == [("x", 3, ["--n", "4", "y"]), ("x", None, [])]
+
+
+def test_class_ids_are_the_argmax_ties_to_the_lowest_class():
+    from training.module import class_ids
+
+    logits = torch.randn(2, 6, 9, 11)
+    logits[0, :, 0, 0] = 1.0  # a six-way tie
+    logits[1, 2:4, 3, 3] = 50.0  # a two-way tie
+    ids = class_ids(logits)
+    assert torch.equal(ids, logits.argmax(1))
+    assert ids[0, 0, 0] == 0 and ids[1, 3, 3] == 2

@@ -1,0 +1,42 @@
+# Second stage of the shipped checkpoint (training/checkpoints/unet-synth.ckpt): the first
+# stage (unet-synth.yaml) learns background, cane, cordon and post but never predicts a leaf
+# (0.09 % of the pixels); this stage starts from its best checkpoint and fine-tunes at a
+# lower rate with leaf and sign weighted 5x and the rare crops placed on them only:
+#   vine train fit --config unet-synth-tune --data.path train.h5 \
+#     --model.init_weights runs/unet-synth/version_0/checkpoints/best-NNN.ckpt
+#   python -m training.export runs/unet-synth-tune/version_0/checkpoints/best-NNN.ckpt training/checkpoints/unet-synth.ckpt
+seed_everything: 1
+trainer:
+  accelerator: cpu
+  devices: 1
+  max_epochs: 10
+  gradient_clip_val: 1.0
+  limit_val_batches: 20
+  check_val_every_n_epoch: 2
+  log_every_n_steps: 10
+  default_root_dir: runs
+  logger:
+    class_path: lightning.pytorch.loggers.CSVLogger
+    init_args:
+      save_dir: runs
+      name: unet-synth-tune
+model:
+  arch: unet
+  num_classes: 6
+  arch_kwargs: {base: 8, depth: 5}
+  loss: ce+dice
+  class_weights: [1.0, 1.0, 1.0, 1.0, 5.0, 5.0]
+  lr: 0.0005
+  weight_decay: 1.0e-4
+  input_scale: 1.0
+data:
+  scale: 1.0
+  crop: 256
+  augment: geometric
+  rare_crops: 0.5
+  rare_classes: [leaf, sign]
+  batch_size: 4
+  num_workers: 1
+  seed: 0
+  split: [0.7, 0.2, 0.1]
+  split_by: scan
