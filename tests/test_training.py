@@ -560,7 +560,7 @@ def test_exported_float16_checkpoint_predicts_like_the_original(tiny4, fitted, t
 
 # -- shipped checkpoint and configs, the command layer ----------------------------------------
 
-SHIPPED_SHA256 = "06527b6029e70681a6dc61e1d72aec5fdd5a46c4d29d01e508c52e950e76c8f3"
+SHIPPED_SHA256 = "efba735033d26b49fe1a942b66b840199357441ad18cc8194b395fe12f7637b3"
 
 
 def test_shipped_checkpoint_and_configs_are_found_by_name_inside_the_package(tmp_path, monkeypatch):
