@@ -65,7 +65,7 @@ QUICK = ["--data.scale", "1", "--data.crop", "32", "--data.batch_size", "8",
 # Minutes each: `make test-all` only. They read the pipeline's s.h5.
 SLOW = [
     ("train compare", ["train", "compare", "s.h5", "study", "--models", "unet", "--augment",
-                       "none", "--epochs", "1", "--json", "--", *QUICK]),
+                       "none", "--seeds", "2", "--steps", "2", "--json", "--", *QUICK]),
     ("demo", ["demo", "demo_out", "--scans", "4", "--preset", "test", "--segmentation", "truth",
               "--folds", "2", "--vigor-scans", "8", "--vigor-folds", "2", "--json"]),
 ]
@@ -181,8 +181,14 @@ def test_json_is_one_document_slow(case, runs):
     assert r.returncode == 0, f"exit {r.returncode}: {r.stderr[-2000:]}"
     doc = check_document(r.stdout)
     if case == "train compare":
-        assert [(row["model"], row["augment"]) for row in doc["runs"]] == [("unet", "none")]
+        assert [(row["model"], row["augment"], row["seed"], row["steps"])
+                for row in doc["runs"]] == [("unet", "none", 0, 2), ("unet", "none", 1, 2)]
         assert 0 <= doc["runs"][0]["macro_f1"] <= 1
+        (summary,) = doc["summary"]
+        assert summary["seeds"] == [0, 1] and summary["steps"] == [2]
+        assert summary["macro_f1"] == pytest.approx(
+            (doc["runs"][0]["macro_f1"] + doc["runs"][1]["macro_f1"]) / 2)
+        assert doc["best_cane_f1"] == {"model": "unet", "augment": "none"}
         assert Path(runs["_dir"], doc["figure"]).is_file()
     if case == "demo":
         assert Path(runs["_dir"], doc["report_html"]).is_file()
