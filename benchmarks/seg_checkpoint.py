@@ -5,7 +5,7 @@
    class maps (`vinedata.scores.mask_scores`): per-class precision, recall, F1, and macro F1
    over the classes present. Targets: cane >= 0.93, cordon >= 0.85, post >= 0.90, macro
    >= 0.80. A grouped bar figure (`--figure`) and an overlay of one image (`--overlay`).
-2. Speed: the network's forward pass with the argmax (what predict runs per image) on the
+2. Speed: the network's forward pass with the class ids (what predict runs per image) on the
    file's full-size images, `--threads` CPU threads, median over `--repeat` images after
    one warm-up, for the checkpoint and, side by side in the same run, for a reference
    (`--reference`, e.g. the previous shipped file). Target: <= 100 ms per `small` image.
@@ -41,7 +41,8 @@ def held_out(work: Path, scans: int, seed: int, preset: str) -> str:
 
 
 def forward_ms(ckpt: str, data: str, repeat: int, threads: int) -> float:
-    """Median milliseconds of model(image).argmax over `repeat` full-size images."""
+    """Median milliseconds of `predict_step` (forward pass and class ids) over `repeat`
+    full-size images."""
     import torch
 
     from training.predict import load_model
@@ -87,26 +88,23 @@ def plot(scores: dict, path: Path, title: str) -> None:
 
 
 def overlay(data: str, masks: str, path: Path) -> None:
+    """Left image, true classes, predicted classes (the project's palette), both pairs of the
+    first scan's middle position, one row per pair."""
     from PIL import Image
 
+    from vinedata.atomic import atomic_path
     from vinedata.masks import masks_scan_ids, read_masks
+    from vinedata.palette import class_colours
     from vinedata.store import VineFile
 
-    pal = np.array([[0, 0, 0], [0, 200, 0], [220, 0, 0], [40, 80, 255], [240, 220, 0],
-                    [230, 0, 230]], np.uint8)
     sid = masks_scan_ids(masks)[0]
     with VineFile(data) as vf:
         scan = vf.scan(sid)
-        rows = []
-        for pair in scan.pairs:
-            img = scan.image(pair, "left", 3)
-            truth, pred = scan.labels(pair, 3), read_masks(masks, sid, pair)[3]
-            col = [np.where(m[..., None] >= len(pal), 128, pal[np.minimum(m, len(pal) - 1)])
-                   for m in (truth, pred)]
-            rows.append(np.concatenate([img, *col], 1).astype(np.uint8))
-    tmp = path.with_name(path.name + ".tmp.png")
-    Image.fromarray(np.concatenate(rows, 0)).save(tmp)
-    tmp.replace(path)
+        rows = [np.concatenate([scan.image(pair, "left", 3), class_colours(scan.labels(pair, 3)),
+                                class_colours(read_masks(masks, sid, pair)[3])], 1)
+                for pair in scan.pairs]
+    with atomic_path(path, overwrite=True) as tmp:
+        Image.fromarray(np.concatenate(rows, 0)).save(tmp, format="PNG")
 
 
 def main() -> int:
@@ -158,7 +156,7 @@ def main() -> int:
         f = lambda x: "—" if x is None or np.isnan(x) else f"{x:.3f}"  # noqa: E731
         print(f"| {c} | {f(v.get('precision'))} | {f(v.get('recall'))} | {f(v['f1'])} | "
               f"{'' if tgt is None else ('>= %.2f ' % tgt) + ('met' if met[c] else 'MISSED')} |")
-    line = f"forward + argmax: {ms:.1f} ms per full-size image ({a.threads} threads)"
+    line = f"forward + class ids: {ms:.1f} ms per full-size image ({a.threads} threads)"
     if ref_ms is not None:
         line += f"; reference {ref_ms:.1f} ms (ratio {ms / ref_ms:.2f})"
     print(line + f"; target <= 100 ms {'met' if ms <= 100 else 'MISSED'}")

@@ -113,24 +113,28 @@ def test_losses_on_a_known_case():
 
 
 @pytest.mark.parametrize("loss", ["ce", "focal", "dice", "ce+dice"])
-def test_every_loss_trains_a_step_and_ignores_unlabelled_pixels(loss):
+def test_every_loss_trains_and_ignores_unlabelled_pixels(loss):
     from training.module import SegModule
 
     torch.manual_seed(0)
     m = SegModule(arch="unet", arch_kwargs={"base": 4, "depth": 2}, loss=loss,
                   class_weights=[1, 2, 2, 4, 4, 4])
     x = torch.randint(0, 255, (2, 3, 16, 16), dtype=torch.uint8)
-    y = torch.randint(0, 6, (2, 16, 16))
+    y = (x[:, 0].long() * 6) // 256  # the class is written in the red channel: learnable
     logits = m(x)
-    base = m.loss(logits, y)
-    assert torch.isfinite(base) and base > 0
+    first = m.loss(logits, y)
+    assert torch.isfinite(first) and first > 0
     y2 = y.clone()
     y2[:, :4] = 255
     changed = logits.detach().clone()
     changed[:, :, :4] = torch.randn_like(changed[:, :, :4]) * 5  # only on ignored pixels
     assert float(m.loss(changed, y2)) == pytest.approx(float(m.loss(logits.detach(), y2)), rel=1e-5)
-    base.backward()
-    assert all(p.grad is not None for p in m.net.parameters())
+    opt = torch.optim.AdamW(m.parameters(), lr=1e-2)
+    for _ in range(30):
+        opt.zero_grad()
+        m.loss(m(x), y).backward()
+        opt.step()
+    assert float(m.loss(m(x), y)) < 0.7 * float(first)
 
 
 def test_rare_crops_hold_a_rare_class_pixel_in_the_kept_centre():

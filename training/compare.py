@@ -94,8 +94,8 @@ def summarise(rows: list[dict]) -> list[dict]:
         groups.setdefault((r["model"], r["augment"]), []).append(r)
     out = []
     for (model, augment), rs in groups.items():
-        s = {"model": model, "augment": augment, "seeds": [r.get("seed", 0) for r in rs],
-             "steps": sorted({int(r.get("steps", -1)) for r in rs}),
+        s = {"model": model, "augment": augment, "seeds": [r["seed"] for r in rs],
+             "steps": sorted({int(r["steps"]) for r in rs}),
              "train_seconds": float(np.mean([r["train_seconds"] for r in rs]))}
         for c in f1_columns():
             v = np.array([r.get(c) for r in rs], dtype=float)
@@ -150,9 +150,9 @@ def write_table(rows: list[dict], out: Path) -> tuple[Path, Path]:
               "| model | augment | seed | " + head + " | steps | train s |",
               "|" + "---|" * (len(cols) + 5)]
     for r in rows:
-        lines.append(f"| {r['model']} | {r['augment']} | {r.get('seed', 0)} | "
+        lines.append(f"| {r['model']} | {r['augment']} | {r['seed']} | "
                      + " | ".join(_fmt(r.get(c)) for c in cols)
-                     + f" | {r.get('steps', '?')} | {r['train_seconds']:.0f} |")
+                     + f" | {r['steps']} | {r['train_seconds']:.0f} |")
     md_path.write_text("\n".join(lines) + "\n")
     return csv_path, md_path
 

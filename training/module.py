@@ -196,7 +196,6 @@ class SegModule(L.LightningModule):
                 raise ValueError('class_weights "auto" needs a datamodule with class_pixel_counts')
             w = auto_class_weights(dm.class_pixel_counts("train", len(self.class_names)))
             self.class_weights = torch.tensor(w, dtype=torch.float32, device=self.device)
-            self.auto_weights = dict(zip(self.class_names, w))
 
     def loss(self, logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         if not (mask != F.UNLABELLED).any():  # a crop with no labelled pixel: nothing to learn

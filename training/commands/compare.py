@@ -38,20 +38,18 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from training.commands.lightning import quiet_lightning
-    from training.compare import compare
+    from training.compare import best, compare, summarise
 
     quiet_lightning(args.verbose)
-    from training.compare import best, summarise
-
     rows = compare(args.data, args.out, args.models, args.augment, args.variant, args.epochs,
                    args.passthrough, seeds=args.seeds, steps=args.steps)
     out = Path(args.out)
     if args.json:
+        summary = summarise(rows)
         # keys: docs/json.md
         print_json({"out": str(out), "results_csv": str(out / "results.csv"),
                     "results_md": str(out / "results.md"), "figure": str(out / "f1.png"),
-                    "summary": (summary := summarise(rows)),
-                    "best_macro_f1": _pick(best(summary, "macro_f1")),
+                    "summary": summary, "best_macro_f1": _pick(best(summary, "macro_f1")),
                     "best_cane_f1": _pick(best(summary, "f1_cane")), "runs": rows})
     else:
         sys.stdout.write((out / "results.md").read_text())
