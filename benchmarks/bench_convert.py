@@ -1,13 +1,15 @@
 """Conversion throughput: MB of raw input per second, against plain file copy in the same run.
 
     .venv/bin/python benchmarks/bench_convert.py [--scans 2] [--preset small] [--workers 1 2]
+        [--images png pixels]
 
 Writes a synthetic dataset, exports it in the lab's raw layout (nested naming, COCO
 labels), then times, side by side on the same tree: copying the raw tree file by file
-(shutil.copyfile, the floor any converter must read and write), and `convert` (PNG
-decode, disparities, polygons, compressed HDF5 write, final assembly). Both read the same
-page-cached files, so the ratio compares work, not disks. The issue's target is a ratio
->= 0.5 with compression on (lzf, the format's fixed setting).
+(shutil.copyfile, the floor any converter must read and write), and `convert` with each
+image encoding: png (the default: the PNG files' bytes checked and copied, disparities
+compressed with the format's codec, polygons rasterized, final assembly) and pixels (PNG
+decode + Blosc2). Both read the same page-cached files, so the ratio compares work, not
+disks. Issue 18's targets: a ratio >= 0.5, and an output <= 1.1x the raw tree.
 """
 
 from __future__ import annotations
@@ -47,8 +49,9 @@ def copy_tree(src: Path, dst: Path) -> float:
     return time.perf_counter() - t
 
 
-def lzf_write_seconds(src: Path, out: Path) -> float:
-    """Seconds to write the source's images and disparities with the format's compression."""
+def codec_write_seconds(src: Path, out: Path) -> float:
+    """Seconds to write the source's disparities with the format's codec (what a png
+    conversion compresses; its images are copied as bytes)."""
     import h5py
 
     from vinedata import format as F
@@ -57,13 +60,11 @@ def lzf_write_seconds(src: Path, out: Path) -> float:
     arrays = []
     with VineFile(src) as vf:
         for r in vf.scans():
-            for pair in r.pairs:
-                arrays += [r.image(pair, s) for s in F.SIDES] + [r.disparity(pair)]
+            arrays += [r.disparity(pair) for pair in r.pairs]
     t = time.perf_counter()
     with h5py.File(out, "w") as f:
         for i, a in enumerate(arrays):
-            f.create_dataset(str(i), data=a, chunks=F.image_chunks(a.shape),
-                             compression=F.COMPRESSION)
+            f.create_dataset(str(i), data=a, **F.compressed(a.shape))
     dt = time.perf_counter() - t
     out.unlink()
     return dt
@@ -78,6 +79,7 @@ def main(argv=None) -> int:
                     help="share of images with annotations; the release has 91 labelled "
                          "images of 144 scans x 14 left images, about 0.05")
     ap.add_argument("--repeats", type=int, default=2, help="best of N for each timing")
+    ap.add_argument("--images", nargs="+", default=["png", "pixels"], choices=["png", "pixels"])
     ap.add_argument("--tmp", default=None, help="scratch folder (default: system temp)")
     args = ap.parse_args(argv)
 
@@ -106,25 +108,26 @@ def main(argv=None) -> int:
               f"{args.labelled_fraction}, {os.cpu_count()} CPUs", flush=True)
         print(f"file copy:             {copy_mbs:8.1f} MB/s  (best of {args.repeats}); "
               f"{copy_cpu_mbs:.0f} MB per CPU-second", flush=True)
-        lzf_mbs = mb / min(lzf_write_seconds(src, work / "lzf.h5") for _ in range(args.repeats))
-        print(f"lzf write alone:       {lzf_mbs:8.1f} MB/s  ratio to copy "
-              f"{lzf_mbs / copy_mbs:.2f}  (the decoded arrays of the same scans, one "
-              "process: the floor of any compressed converter)", flush=True)
-        for w in args.workers:
-            times, cpus = [], []
-            for i in range(args.repeats):
-                out = work / f"out_w{w}_{i}.h5"
-                c0, t = cpu_seconds(), time.perf_counter()
-                convert(raw, out, workers=w, progress=False)
-                times.append(time.perf_counter() - t)
-                cpus.append(cpu_seconds() - c0)
-                size = out.stat().st_size / 1e6
-                out.unlink()
-            conv_mbs = mb / min(times)
-            cpu_mbs = mb / min(cpus)
-            print(f"convert, {w} worker(s):  {conv_mbs:8.1f} MB/s  ratio to copy "
-                  f"{conv_mbs / copy_mbs:.2f}  (output {size:.1f} MB, lzf); {cpu_mbs:.0f} MB "
-                  f"per CPU-second, ratio {cpu_mbs / copy_cpu_mbs:.2f}", flush=True)
+        disp_s = min(codec_write_seconds(src, work / "codec.h5") for _ in range(args.repeats))
+        print(f"disparity codec alone: {disp_s:8.2f} s for the disparities (Blosc2/Zstd-1 + "
+              "shuffle, one process)", flush=True)
+        for images in args.images:
+            for w in args.workers:
+                times, cpus = [], []
+                for i in range(args.repeats):
+                    out = work / f"out_{images}_w{w}_{i}.h5"
+                    c0, t = cpu_seconds(), time.perf_counter()
+                    convert(raw, out, workers=w, progress=False, images=images)
+                    times.append(time.perf_counter() - t)
+                    cpus.append(cpu_seconds() - c0)
+                    size = out.stat().st_size / 1e6
+                    out.unlink()
+                conv_mbs = mb / min(times)
+                cpu_mbs = mb / min(cpus)
+                print(f"convert --images {images}, {w} worker(s): {conv_mbs:8.1f} MB/s  ratio "
+                      f"to copy {conv_mbs / copy_mbs:.2f}; output {size:.1f} MB = "
+                      f"{size / mb:.2f}x the raw tree; {cpu_mbs:.0f} MB per CPU-second, ratio "
+                      f"{cpu_mbs / copy_cpu_mbs:.2f}", flush=True)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return 0

@@ -1,8 +1,8 @@
-"""Storage of images and disparities in HDF5: the candidates of issue 18, side by side, one run.
+"""Storage of images and disparities in HDF5: the candidates of issue 18, side by side, one run,
+then the format's choice (version 3) against version 2's lzf on whole dataset files.
 
-    .venv/bin/pip install -e '.[bench]'    # hdf5plugin, for the Blosc2/Zstd candidate
     .venv/bin/python benchmarks/bench_storage.py [--dataset S.h5 | --preset small --scans 2]
-        [--repeat 3] [--json OUT.json]
+        [--repeat 3] [--full FULL.h5] [--loader-batches 40] [--json OUT.json]
 
 For the images and disparities of the given scans (a synthetic set rendered here when no
 dataset is given) it writes one HDF5 file per candidate, one image per chunk as the format
@@ -14,8 +14,16 @@ image, cold chunk cache), and a random read of 200 images.
 Images:   lzf (today), gzip-1, Blosc2/Zstd level 5 with byte-shuffle (hdf5plugin,
           multi-threaded), and the PNG bytes themselves (an opaque uint8 array per image,
           decoded with cv2.imdecode on read: what storing the release's own bytes costs).
-Disparity: float32 lzf (today), fixed-point int16 at 1/16 px (OpenCV's matchers' own
-          output; invalid = -16, exact for their output) with lzf and with Blosc2/Zstd.
+Disparity: float32 lzf (version 2), fixed-point int16 at 1/16 px (OpenCV's matchers' own
+          output; invalid = -16, exact for their output) with lzf and with Blosc2/Zstd, and
+          float32 with Blosc2/Zstd-1 + shuffle (exact for any disparity: the format's choice).
+
+Whole files: the synthetic dataset rewritten three ways, MB per scan: version 2 (every
+array lzf), version 3 as `vine data synth` writes it (images "pixels"), and version 3 as
+`vine data convert` writes it (images "png"); for each the training DataLoader's
+throughput (VineDataModule, 256 px crops, geometric augmentation, rare crops 0.5, 2
+workers, the same batches). `--full` adds the time to read one full-resolution image in
+each encoding (median over its 28 images, cold chunk cache).
 """
 
 from __future__ import annotations
@@ -62,10 +70,12 @@ def image_codecs():
     import hdf5plugin
 
     return {
-        "lzf (today)": dict(compression="lzf"),
+        "lzf (version 2)": dict(compression="lzf"),
         "gzip-1": dict(compression="gzip", compression_opts=1),
         "blosc2-zstd5+shuffle": dict(**hdf5plugin.Blosc2(cname="zstd", clevel=5,
                                                            filters=hdf5plugin.Blosc2.SHUFFLE)),
+        "blosc2-zstd1 (version 3 pixels)": dict(**hdf5plugin.Blosc2(
+            cname="zstd", clevel=1, filters=hdf5plugin.Blosc2.NOFILTER)),
     }
 
 
@@ -138,6 +148,115 @@ def bench_disp(work: Path, disps, name: str, kw: dict, fixed: bool) -> dict:
     return {"bytes": size, "ratio_to_float32": size / raw, "write_MBps": raw / write_s / 1e6}
 
 
+def VineFileIds(dataset: str) -> list[str]:
+    from vinedata.store import VineFile
+
+    with VineFile(dataset) as vf:
+        return vf.scan_ids
+
+
+def rewrite(dataset: str, out: Path, mode: str, n_scans: int) -> None:
+    """The dataset's first scans written again: mode v2 (every array lzf, images decoded:
+    what version 2 wrote, the version attribute aside), pixels or png (version 3)."""
+    import h5py
+
+    from vinedata import codecs
+    from vinedata import format as F
+    from vinedata.store import VineFile, write_images
+
+    with VineFile(dataset) as vf, h5py.File(out, "w") as o:
+        for k, v in vf.h5.attrs.items():
+            o.attrs[k] = v
+        for sid in vf.scan_ids[:n_scans]:
+            sc = vf.scan(sid)
+
+            def copy(name, obj):
+                dst = f"{F.scan_path(sid)}/{name}"
+                if isinstance(obj, h5py.Group):
+                    o.require_group(dst)
+                elif name.startswith(F.IMAGES + "/") and name.count("/") == 2:
+                    pair, side = name.split("/")[1:3]
+                    grp = o.require_group(f"{F.scan_path(sid)}/{F.IMAGES}/{pair}")
+                    stack = sc.image(pair, side)
+                    if mode == "png":
+                        stack = codecs.PngStack([codecs.encode_png(i) for i in stack],
+                                                *stack.shape[1:3])
+                    if mode == "v2":
+                        grp.create_dataset(side, data=stack, chunks=F.image_chunks(stack.shape),
+                                           compression="lzf")
+                    else:
+                        write_images(grp, side, stack)
+                    return None
+                else:
+                    data = obj[()]
+                    kw = {}
+                    if obj.chunks is not None and np.ndim(data) >= 1 and np.size(data):
+                        kw = (dict(compression="lzf", chunks=obj.chunks) if mode == "v2"
+                              else dict(F.compressed(np.shape(data)), chunks=obj.chunks))
+                    o.create_dataset(dst, data=data, **kw)
+                for ak, av in obj.attrs.items():
+                    o[dst].attrs[ak] = av
+            for ak, av in sc.group.attrs.items():
+                o.require_group(F.scan_path(sid)).attrs[ak] = av
+            sc.group.visititems(copy)
+
+
+def loader_rate(path: Path, batches: int) -> float:
+    """Training samples per second through the DataLoader that `vine train fit` uses."""
+    import torch
+
+    from training.data import VineDataModule
+
+    torch.manual_seed(0)
+    dm = VineDataModule(str(path), scale=1.0, crop=256, augment="geometric", batch_size=8,
+                        num_workers=2, rare_crops=0.5, split=(0.8, 0.1, 0.1))
+    dm.setup("fit")
+    n, t = 0, None
+    while n < batches:
+        for i, b in enumerate(dm.train_dataloader()):
+            if t is None:  # the first batch pays for the workers' start
+                t = time.perf_counter()
+                continue
+            n += 1
+            if n >= batches:
+                break
+    return n * 8 / (time.perf_counter() - t)
+
+
+def full_reads(full: str, work: Path) -> dict:
+    """Median ms to read one full-resolution image, each encoding (and version 2's lzf)."""
+    import h5py
+
+    from vinedata import codecs
+    from vinedata import format as F
+
+    # h5py directly: any file with decoded images (version 2 or version 3 "pixels")
+    with h5py.File(full, "r") as f:
+        sid = sorted(f[F.SCANS])[0]
+        images = [f[F.image_path(sid, p, s)][i] for p in F.PAIRS for s in F.SIDES for i in range(7)]
+    out = {}
+    for name in ("version 2 (lzf)", "version 3 pixels (Blosc2/Zstd-1)", "version 3 png (PNG bytes)"):
+        path = work / "full_read.h5"
+        with h5py.File(path, "w") as f:
+            for i, im in enumerate(images):
+                if "png" in name:
+                    f.create_dataset(f"i{i}", data=codecs.encode_png(im))
+                else:
+                    kw = dict(compression="lzf") if "lzf" in name else codecs.pixel_codec()
+                    f.create_dataset(f"i{i}", data=im[None], chunks=(1, *im.shape), **kw)
+        times = []
+        with h5py.File(path, "r", rdcc_nbytes=0) as f:
+            for i in range(len(images)):
+                t = time.perf_counter()
+                a = f[f"i{i}"][()]
+                a = codecs.decode_png(a) if "png" in name else a[0]
+                times.append(time.perf_counter() - t)
+                assert np.array_equal(a, images[i]), name
+        out[name] = float(np.median(times) * 1e3)
+        path.unlink()
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dataset")
@@ -145,6 +264,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scans", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json")
+    ap.add_argument("--full", help="a dataset with full-resolution scans: time one image read")
+    ap.add_argument("--loader-batches", type=int, default=40)
     a = ap.parse_args(argv)
     import hdf5plugin
 
@@ -162,13 +283,26 @@ def main(argv=None) -> int:
         res = {"images": {}, "disparity": {}, "image_size": [w, h], "n_images": len(images),
                "raw_tree_bytes": raw_tree, "hdf5plugin": hdf5plugin.version,
                "threads": os.cpu_count()}
-        for name, kw in {**image_codecs(), "png bytes": None}.items():
+        for name, kw in {**image_codecs(), "png bytes (version 3 png)": None}.items():
             res["images"][name] = bench_images(work, images, name, kw, a.repeat)
         blosc = dict(**hdf5plugin.Blosc2(cname="zstd", clevel=5, filters=hdf5plugin.Blosc2.SHUFFLE))
-        for name, kw, fixed in (("float32 lzf (today)", dict(compression="lzf"), False),
+        ours = dict(**hdf5plugin.Blosc2(cname="zstd", clevel=1, filters=hdf5plugin.Blosc2.SHUFFLE))
+        for name, kw, fixed in (("float32 lzf (version 2)", dict(compression="lzf"), False),
                                 ("int16 1/16 px lzf", dict(compression="lzf"), True),
-                                ("int16 1/16 px blosc2-zstd5+shuffle", blosc, True)):
+                                ("int16 1/16 px blosc2-zstd5+shuffle", blosc, True),
+                                ("float32 blosc2-zstd1+shuffle (version 3)", ours, False)):
             res["disparity"][name] = bench_disp(work, disps, name, kw, fixed)
+        n_scans = min(a.scans, len(VineFileIds(dataset)))
+        res["files"] = {}
+        for label, mode in (("version 2 (lzf)", "v2"), ("version 3, synth (pixels)", "pixels"),
+                            ("version 3, convert (png)", "png")):
+            path = work / f"file_{mode}.h5"
+            rewrite(dataset, path, mode, n_scans)
+            res["files"][label] = {"mb_per_scan": path.stat().st_size / 1e6 / n_scans,
+                                   "samples_per_s": loader_rate(path, a.loader_batches)}
+            path.unlink()
+        if a.full:
+            res["full_read_ms"] = full_reads(a.full, work)
     print(f"{len(images)} images {w}x{h} and {len(disps)} disparity maps; raw release tree "
           f"(PNG + float32 .npy) {raw_tree / 1e6:.1f} MB")
     print("| images | MB | × decoded | write MB/s | read one image ms | random read ms |")
@@ -182,9 +316,22 @@ def main(argv=None) -> int:
         print(f"| {k} | {v['bytes'] / 1e6:.1f} | {v['ratio_to_float32']:.3f} | {v['write_MBps']:.0f} |")
     best_i = min(res["images"].values(), key=lambda v: v["bytes"])["bytes"]
     best_d = min(res["disparity"].values(), key=lambda v: v["bytes"])["bytes"]
-    today = res["images"]["lzf (today)"]["bytes"] + res["disparity"]["float32 lzf (today)"]["bytes"]
-    print(f"total vs raw tree: today {today / raw_tree:.2f}×, smallest candidates "
+    v2 = res["images"]["lzf (version 2)"]["bytes"] + res["disparity"]["float32 lzf (version 2)"]["bytes"]
+    print(f"images + disparity vs raw tree: version 2 {v2 / raw_tree:.2f}×, smallest candidates "
           f"{(best_i + best_d) / raw_tree:.2f}×")
+    print()
+    print("| whole file | MB per scan | × version 2 | DataLoader samples/s | × version 2 |")
+    print("| --- | --- | --- | --- | --- |")
+    base = res["files"]["version 2 (lzf)"]
+    for k, v in res["files"].items():
+        print(f"| {k} | {v['mb_per_scan']:.1f} | {v['mb_per_scan'] / base['mb_per_scan']:.2f} | "
+              f"{v['samples_per_s']:.1f} | {v['samples_per_s'] / base['samples_per_s']:.2f} |")
+    if "full_read_ms" in res:
+        print()
+        print("| full-resolution image read | ms (median) |")
+        print("| --- | --- |")
+        for k, v in res["full_read_ms"].items():
+            print(f"| {k} | {v:.1f} |")
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1) + "\n")
     return 0

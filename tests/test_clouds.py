@@ -349,5 +349,5 @@ def test_bad_stereo_inputs_name_scan_pair_and_position(tiny_h5, tmp_path, capsys
     err = capsys.readouterr()
     assert "stored the TRUE disparity" in err.out + err.err
     assert main(["data", "clouds", str(old), str(out)]) == 2
-    assert "format version 1, this code reads version 2" in capsys.readouterr().err
+    assert f"format version 1, this code reads version {F.VERSION}" in capsys.readouterr().err
     assert not out.exists()

@@ -395,3 +395,42 @@ def test_command_line_round_trip(tiny_h5, tmp_path):
     assert r.returncode == 2 and "exists; pass --overwrite" in r.stderr
     r = vine("convert", tmp_path / "nothing", tmp_path / "p.h5")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_images_are_stored_as_the_release_bytes_and_checked(tmp_path):
+    """Encoding png copies each camera PNG byte for byte (no decode); pixels decodes it; a
+    truncated or bit-flipped PNG is refused by its chunk CRCs; a grey PNG is converted to
+    8-bit RGB; both encodings read back the same pixels."""
+    from vinedata.testing import write_tiny_dataset
+
+    src = write_tiny_dataset(tmp_path / "three.h5", n_scans=3)
+    raw = export_raw(src, tmp_path / "raw", progress=False)
+    nested = "stage1_extraction/000"
+    first = raw / f"scan000/{nested}/rectified_cam2_images/5.png"
+    png = convert(raw, tmp_path / "png.h5", progress=False)
+    pixels = convert(raw, tmp_path / "pixels.h5", progress=False, images="pixels")
+    assert png.scans == pixels.scans == ["scan000", "scan001", "scan002"]
+    with VineFile(tmp_path / "png.h5") as a, VineFile(tmp_path / "pixels.h5") as b:
+        ra, rb = a.scan("scan000"), b.scan("scan000")
+        assert ra.image_encoding("down") == F.PNG and rb.image_encoding("down") == F.PIXELS
+        assert ra.image_bytes("down", "left", 5).tobytes() == first.read_bytes()
+        assert np.array_equal(ra.image("down", "left"), rb.image("down", "left"))
+    assert validate(tmp_path / "png.h5") == [] and validate(tmp_path / "pixels.h5") == []
+
+    cut = raw / f"scan001/{nested}/rectified_cam0_images/2.png"
+    cut.write_bytes(cut.read_bytes()[:-30])
+    flip = raw / f"scan002/{nested}/rectified_cam1_images/6.png"
+    b = bytearray(flip.read_bytes())
+    b[len(b) // 2] ^= 0x01
+    flip.write_bytes(bytes(b))
+    grey = raw / f"scan000/{nested}/rectified_cam3_images/0.png"
+    rgb = cv2.imread(str(grey), cv2.IMREAD_COLOR)
+    cv2.imwrite(str(grey), rgb[..., 1])
+    res = convert(raw, tmp_path / "bad.h5", progress=False)
+    text = "\n".join(map(str, res.problems))
+    assert f"{cut}: unreadable PNG: truncated PNG" in text
+    assert f"{flip}: unreadable PNG: corrupt PNG (CRC mismatch in chunk 'IDAT')" in text
+    assert res.scans == ["scan000"] and res.failed == ["scan001", "scan002"]
+    with VineFile(tmp_path / "bad.h5") as vf:
+        got = vf.scan("scan000").image("down", "right", 0)
+    assert np.array_equal(got, np.repeat(rgb[..., 1:2], 3, axis=2))

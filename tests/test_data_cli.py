@@ -147,7 +147,7 @@ def test_strict_refusal_leaves_no_staging_folder(files, tmp_path):
     (raw / "scan001/stage1_extraction/000/rectified_cam2_images/0.png").write_bytes(b"junk")
     out = tmp_path / "b.h5"
     r = vine("convert", raw, out, "--strict")
-    assert r.returncode == 2 and "unreadable PNG (--strict)" in r.stderr
+    assert r.returncode == 2 and "0.png: unreadable PNG: not a PNG (bad signature) (--strict)" in r.stderr
     assert not out.exists() and not staging_dir(out).exists()
     assert not list(tmp_path.glob(".b.h5*"))
     # every scan broken, without --strict: refused too, and nothing left behind

@@ -1,4 +1,4 @@
-"""The v1 format: writer, lazy reader, validator, atomic writes."""
+"""The format: writer, lazy reader, codecs and image encodings, validator, atomic writes."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import pickle
 import shutil
 
 import h5py
+import hdf5plugin
 import numpy as np
 import pytest
 
@@ -31,7 +32,10 @@ def test_round_trip(tiny_h5):
     assert cam.right_poses()[0, :3, 3] == pytest.approx(cam.poses[0, :3, 3] + 0.1 * cam.poses[0, :3, 0])
     assert s.pruning_weight_kg == pytest.approx(0.6)
     ds = vf.h5[F.image_path("scan000", "side", "left")]
-    assert ds.chunks == (1, 32, 40, 3) and ds.compression == F.COMPRESSION
+    assert ds.chunks == (1, 32, 40, 3) and ds.attrs[F.A_ENCODING] == F.PIXELS
+    assert str(hdf5plugin.ZSTD_ID) in ds._filters  # the pixel codec
+    disp = vf.h5[F.disparity_path("scan000", "side")]
+    assert str(hdf5plugin.ZSTD_ID) in disp._filters and disp.shuffle
     assert validate(tiny_h5) == []
 
 
@@ -263,9 +267,9 @@ def test_validators_by_kind_and_root_contract(kinds, tmp_path):
     with h5py.File(odd, "r+") as f:
         f.attrs[F.A_KIND] = F.KIND_MASKS
         del f.attrs[F.A_DATASET_SHA256]
-        f.attrs[F.A_VERSION] = 3
+        f.attrs[F.A_VERSION] = 4
     problems = validate(odd)
-    assert "/: attribute version=3, expected 2" in problems
+    assert "/: attribute version=4, expected 3" in problems
     assert "/: attribute dataset_sha256 missing in a 'masks' file" in problems
 
 
@@ -309,3 +313,79 @@ def test_info_summaries(kinds):
     assert p["n_points"] == 8 and p["with_weight"] == 2 and p["feature_names"] == ["a", "b", "c"]
     d = summarize(kinds["dataset"])
     assert d["kind"] == "dataset" and d["labelled_images"] > 0 and "dataset" not in d
+
+
+# ---- version 3 storage: the PNG encoding and its checks ------------------------------------
+
+
+def _png_scan(sid: str = "scan000", seed: int = 0) -> F.Scan:
+    """tiny_scan with its images as PNG bytes (encoding png), as a conversion stores them."""
+    from vinedata.codecs import PngStack, encode_png
+
+    sc = tiny_scan(sid, seed=seed)
+    sc.images = {pair: {side: PngStack([encode_png(im) for im in stack], *stack.shape[1:3])
+                        for side, stack in sides.items()} for pair, sides in sc.images.items()}
+    return sc
+
+
+def test_png_encoding_round_trip(tmp_path):
+    from vinedata.codecs import encode_png
+
+    path = tmp_path / "png.h5"
+    with DatasetWriter(path, source="test", params={}) as w:
+        w.add_scan(_png_scan())
+    ref = tiny_scan("scan000")
+    s = VineFile(path).scan("scan000")
+    assert s.image_encoding("side") == F.PNG and s.image_shape("side") == (32, 40)
+    np.testing.assert_array_equal(s.image("down", "right", 2), ref.images["down"]["right"][2])
+    np.testing.assert_array_equal(s.image("side", "left"), ref.images["side"]["left"])
+    # the stored bytes come back byte for byte (export-raw writes them unchanged)
+    assert s.image_bytes("side", "left", 4).tobytes() == encode_png(ref.images["side"]["left"][4]).tobytes()
+    assert validate(path) == []
+
+
+def test_png_checks_catch_truncation_and_bit_flips():
+    from vinedata.codecs import encode_png, png_problem
+
+    import cv2
+
+    img = np.random.default_rng(0).integers(0, 255, (20, 30, 3), np.uint8)
+    buf = encode_png(img).tobytes()
+    assert png_problem(buf, (20, 30)) is None
+    assert png_problem(buf, (21, 30)) == "image is 30x20, expected 30x21"
+    assert png_problem(buf[:-20]).startswith("truncated PNG")
+    flipped = bytearray(buf)
+    flipped[len(buf) // 2] ^= 0x10
+    assert png_problem(bytes(flipped)).startswith("corrupt PNG (CRC mismatch in chunk 'IDAT')")
+    assert png_problem(b"junk") == "not a PNG (bad signature)"
+    ok, grey = cv2.imencode(".png", img[..., 0])
+    assert png_problem(grey.tobytes()).startswith("PNG is not 8-bit RGB (bit depth 8, colour type 0")
+
+
+def test_check_reports_a_damaged_png_image(tmp_path):
+    path = tmp_path / "png.h5"
+    with DatasetWriter(path, source="test", params={}) as w:
+        w.add_scan(_png_scan())
+    with h5py.File(path, "r+") as f:
+        ds = f[F.image_path("scan000", "down", "left")]
+        buf = ds[3].copy()
+        buf[len(buf) // 2] ^= 0xFF
+        ds[3] = buf
+    ip = F.image_path("scan000", "down", "left")
+    assert validate(path) == [f"{ip}[3]: corrupt PNG (CRC mismatch in chunk 'IDAT')"]
+    with pytest.raises(FormatError, match=r"images/down/left\[3\]: PNG does not decode"):
+        VineFile(path).scan("scan000").image("down", "left", 3)
+
+
+def test_version_2_file_is_explained(tmp_path, tiny_h5, capsys):
+    from vine.cli import main
+
+    old = tmp_path / "v2.h5"
+    shutil.copy(tiny_h5, old)
+    with h5py.File(old, "a") as f:
+        f.attrs[F.A_VERSION] = 2
+    assert main(["data", "check", str(old)]) != 0
+    err = capsys.readouterr()
+    assert "version 2 files store images decoded and every array with lzf" in err.out + err.err
+    with pytest.raises(FormatError, match="format version 2, this code reads version 3"):
+        VineFile(old)

@@ -1,17 +1,22 @@
-"""The vinedata HDF5 format, version 2: every name, dtype, shape and chunking, in one place.
+"""The vinedata HDF5 format, version 3: every name, dtype, shape and chunking, in one place.
 
 Writers and readers use the names defined here and never spell a path string twice.
 
 Layout (DESIGN.md, "Dataset file"):
 
-    /                       attrs: format="vinedata", version=2, source, classes (JSON list),
+    /                       attrs: format="vinedata", version=3, source, classes (JSON list),
                                    params (JSON), created_by
     /scans/<scan_id>        attrs: pruning_weight_kg (NaN if unknown), pole_distance_m, ...
         cameras/<pair>      K (3,3) float64 rectified intrinsics; poses (7,4,4) float64
                             initial camera-to-world of the left camera;
                             attrs baseline_m, height, width
-        images/<pair>/left  uint8 (7,H,W,3), one image per chunk, compressed
-        images/<pair>/right uint8 (7,H,W,3)
+        images/<pair>/left  attr encoding (`vinedata.codecs`), height, width; either
+                            "png": vlen uint8 (7,), each the PNG file's bytes (8-bit RGB;
+                            `vine data convert` copies the release's files unchanged), or
+                            "pixels": uint8 (7,H,W,3) RGB, one image per chunk, Zstd-1
+                            (what `vine data synth` writes). Read through
+                            `ScanReader.image`, which decodes either.
+        images/<pair>/right the same
         disparity/<pair>    float32 (7,H,W) pixels, NaN invalid (optional): *estimated* by
                             a stereo matcher, never the truth: a release's is the lab's; a
                             synthetic scan's is `vinedata.clouds.stereo.match_disparity` run
@@ -38,6 +43,12 @@ they came from) hold per scan:
     pruning-weight  the E_* arrays (block at the end of this module)
     canes           the C_* arrays and attrs (`vine skeleton canes`; block at the end)
 
+Storage: every array other than the images is compressed with HDF5's byte shuffle and
+Zstd-1 (hdf5plugin, lossless; `vinedata.codecs` registers it on import; `compressed`),
+one image per chunk for (7, H, W) stacks. Measured on 1 `full` scan
+(`benchmarks/bench_storage.py`, docs/synth.md): float32 disparity 9.4x smaller than raw
+(lzf: 3.8x), true depth 4.5x (lzf: 1.4x).
+
 Conventions: camera frames are OpenCV's (x right, y down, z forward); a pose maps camera
 coordinates of the *left* rectified camera to world metres; the right camera sits at
 +baseline_m along the left camera's x axis. Disparity d = fx * baseline_m / z.
@@ -56,9 +67,12 @@ from typing import Any
 import numpy as np
 
 FORMAT = "vinedata"
-VERSION = 2
+VERSION = 3
 # what changed at each version, for the error that meets an older file
 VERSION_CHANGES = {
+    2: "version 2 files store images decoded and every array with lzf (about 1.6x the size "
+       "of version 3); make it again with the command that wrote it (vine data synth / "
+       "convert, then the derived files)",
     1: "version 1 synthetic files stored the TRUE disparity in disparity/ (an oracle input) "
        "and its clouds files lack the measured pole distance; make it again with the command "
        "that wrote it (vine data synth / convert, then the derived files)",
@@ -156,9 +170,28 @@ CLOUD_ARRAYS = {
     PROVENANCE: (np.int32, (None, 4)),  # pair index (into PAIRS), position, row, column
 }
 
-# lzf: lossless, built into h5py, and several times faster than gzip on flash images,
-# whose dark background compresses well either way.
-COMPRESSION = "lzf"
+# Image encodings (attribute A_ENCODING of each image dataset; see the layout above).
+A_ENCODING = "encoding"
+PNG = "png"
+PIXELS = "pixels"
+IMAGE_ENCODINGS = (PNG, PIXELS)
+A_IMAGE_HEIGHT = "height"  # image datasets: the size of each image (PNG ones have no pixels shape)
+A_IMAGE_WIDTH = "width"
+
+
+def compressed(shape: tuple[int, ...], per_image: bool = True) -> dict:
+    """create_dataset keywords for an array of `shape`: CODEC, one image per chunk when
+    `per_image` (for (7, H, W, ...) stacks), else h5py's own chunking."""
+    from vinedata.codecs import array_codec  # hdf5plugin (and h5py) only when writing
+
+    if not all(shape):
+        return {}
+    kw = array_codec()
+    if per_image and len(shape) >= 3:
+        kw["chunks"] = image_chunks(shape)
+    else:
+        kw["chunks"] = True
+    return kw
 
 
 def scan_path(scan_id: str) -> str:

@@ -29,6 +29,7 @@ def _dataset(vf: VineFile) -> dict[str, Any]:
             pairs[pair] = {
                 "positions": int(vf.h5[F.image_path(s.scan_id, pair, "left")].shape[0]),
                 "image_size": list(s.image_shape(pair)),
+                "image_encoding": s.image_encoding(pair),
                 "labelled_images": int(s.labelled(pair).sum()),
                 "disparity": s.has_disparity(pair),
                 "calibrated": s.has_camera(pair),

@@ -114,8 +114,7 @@ class MasksWriter:
 
         ensure_room(self._f, m.nbytes + (0 if probabilities is None else
                                           np.asarray(probabilities).size * 2))
-        self._f.create_dataset(F.mask_path(scan_id, pair), data=m,
-                               chunks=F.image_chunks(m.shape), compression=F.COMPRESSION)
+        self._f.create_dataset(F.mask_path(scan_id, pair), data=m, **F.compressed(m.shape))
         if probabilities is not None:
             pr = np.asarray(probabilities)
             if pr.ndim != 4 or pr.shape[0] != F.N_POSITIONS or pr.shape[2:] != (h, w):
@@ -123,7 +122,7 @@ class MasksWriter:
                                 f"{pr.shape}, expected ({F.N_POSITIONS}, C, {h}, {w})")
             pr = pr.astype(F.PROBABILITY_DTYPE)
             self._f.create_dataset(F.probabilities_path(scan_id, pair), data=pr,
-                                   chunks=F.image_chunks(pr.shape), compression=F.COMPRESSION)
+                                   **F.compressed(pr.shape))
 
     def __exit__(self, exc_type, exc, tb) -> bool:
         if self._ds is not None:

@@ -1,4 +1,6 @@
-"""Writer and lazy reader of vinedata v1 files; all names come from `vinedata.format`."""
+"""Writer and lazy reader of vinedata files; all names come from `vinedata.format`.
+
+Importing it registers the format's HDF5 codecs (`vinedata.codecs`)."""
 
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from typing import Any, Iterator
 import h5py
 import numpy as np
 
+from vinedata import codecs
 from vinedata import format as F
 from vinedata.atomic import atomic_path
 from vinedata.errors import FormatError, VineError
@@ -38,8 +41,26 @@ def _write_array(group: h5py.Group, name: str, data: np.ndarray, dtype, per_imag
     data = np.ascontiguousarray(data, dtype=dtype)
     kw: dict[str, Any] = {}
     if per_image and data.ndim >= 3 and data.size:
-        kw = dict(chunks=F.image_chunks(data.shape), compression=F.COMPRESSION)
+        kw = F.compressed(data.shape)
     group.create_dataset(name, data=data, **kw)
+
+
+def write_images(group: h5py.Group, name: str, images: "np.ndarray | codecs.PngStack") -> None:
+    """One camera's stack: a PngStack as its PNG bytes (encoding png), an array of RGB
+    pixels (n, H, W, 3) with the pixel codec (encoding pixels)."""
+    if isinstance(images, codecs.PngStack):
+        ds = group.create_dataset(name, shape=(len(images),), dtype=h5py.vlen_dtype(np.uint8))
+        for i, buf in enumerate(images.buffers):
+            ds[i] = buf
+        encoding = F.PNG
+    else:
+        data = np.ascontiguousarray(images, dtype=np.uint8)
+        kw = dict(codecs.pixel_codec(), chunks=F.image_chunks(data.shape)) if data.size else {}
+        ds = group.create_dataset(name, data=data, **kw)
+        encoding = F.PIXELS
+    ds.attrs[F.A_ENCODING] = encoding
+    ds.attrs[F.A_IMAGE_HEIGHT] = int(images.shape[1])
+    ds.attrs[F.A_IMAGE_WIDTH] = int(images.shape[2])
 
 
 def write_root_attrs(f: h5py.File, *, source: str, params: dict, created_by: str = "",
@@ -70,7 +91,7 @@ def write_scan(f: h5py.File, scan: F.Scan) -> None:
     for pair, sides in scan.images.items():
         grp = f.require_group(f"{F.scan_path(scan.scan_id)}/{F.IMAGES}/{pair}")
         for side, arr in sides.items():
-            _write_array(grp, side, arr, np.uint8, per_image=True)
+            write_images(grp, side, arr)
     for pair, disp in (scan.disparity or {}).items():
         grp = f.require_group(f"{F.scan_path(scan.scan_id)}/{F.DISPARITY}")
         _write_array(grp, pair, disp, np.float32, per_image=True)
@@ -150,7 +171,8 @@ class DatasetWriter:
 
 
 def _scan_nbytes(scan: F.Scan) -> int:
-    arrays: list[np.ndarray] = [a for sides in scan.images.values() for a in sides.values()]
+    images = sum(a.nbytes for sides in scan.images.values() for a in sides.values())
+    arrays: list[np.ndarray] = []
     for maps in (scan.disparity, scan.labels):
         arrays += list((maps or {}).values())
     if scan.truth is not None:
@@ -158,7 +180,7 @@ def _scan_nbytes(scan: F.Scan) -> int:
         arrays += list(t.skeleton.values()) + list(t.classes.values())
         arrays += list(t.instances.values()) + list(t.depth.values())
     text = sum(len(p) for polys in (scan.polygons or {}).values() for p in polys)
-    return int(sum(np.asarray(a).nbytes for a in arrays)) + text
+    return int(images + sum(np.asarray(a).nbytes for a in arrays)) + text
 
 
 def _write_error(path: Path, e: OSError) -> VineError:
@@ -303,10 +325,39 @@ class ScanReader:
                         poses=g[F.POSES][()])
 
     def image(self, pair: str, side: str = "left", pos: int | None = None) -> np.ndarray:
-        return _sel(self._get(F.image_path(self.scan_id, pair, side)), pos)
+        """RGB uint8 (H, W, 3) at `pos`, or the (7, H, W, 3) stack; decoded from PNG bytes
+        when the file stores those."""
+        ds = self._get(F.image_path(self.scan_id, pair, side))
+        if ds.attrs.get(F.A_ENCODING, F.PIXELS) != F.PNG:
+            return _sel(ds, pos)
+        where = f"{self.vf.path}: {F.image_path(self.scan_id, pair, side)}"
+        if pos is None:
+            return np.stack([self._decode(ds[i], f"{where}[{i}]") for i in range(ds.shape[0])])
+        return self._decode(ds[pos], f"{where}[{pos}]")
+
+    @staticmethod
+    def _decode(buf: np.ndarray, where: str) -> np.ndarray:
+        try:
+            return codecs.decode_png(buf)
+        except ValueError as e:
+            raise FormatError(f"{where}: {e} (corrupt image bytes)") from None
+
+    def image_bytes(self, pair: str, side: str, pos: int) -> np.ndarray:
+        """The image at `pos` as PNG bytes: the stored ones for encoding png (what the
+        release delivered, byte for byte), else encoded now."""
+        ds = self._get(F.image_path(self.scan_id, pair, side))
+        if ds.attrs.get(F.A_ENCODING, F.PIXELS) == F.PNG:
+            return np.asarray(ds[pos], np.uint8)
+        return codecs.encode_png(ds[pos])
+
+    def image_encoding(self, pair: str) -> str:
+        return str(self._get(F.image_path(self.scan_id, pair, "left")).attrs.get(F.A_ENCODING, F.PIXELS))
 
     def image_shape(self, pair: str) -> tuple[int, int]:
-        return tuple(self._get(F.image_path(self.scan_id, pair, "left")).shape[1:3])
+        ds = self._get(F.image_path(self.scan_id, pair, "left"))
+        if F.A_IMAGE_HEIGHT in ds.attrs:
+            return int(ds.attrs[F.A_IMAGE_HEIGHT]), int(ds.attrs[F.A_IMAGE_WIDTH])
+        return tuple(ds.shape[1:3])
 
     def has_disparity(self, pair: str) -> bool:
         return self._has(F.disparity_path(self.scan_id, pair))

@@ -1,4 +1,4 @@
-"""Full validation of every vinedata v1 file kind: every group, attribute, shape, dtype, range.
+"""Full validation of every vinedata file kind: every group, attribute, shape, dtype, range.
 
 One check per kind (`CHECKS`, keyed by `format.KINDS`: dataset, masks, clouds, skeletons, canes,
 pruning-weight export); `validate` picks it by the file's root `kind` attribute (what
@@ -16,6 +16,7 @@ from typing import Callable
 import h5py
 import numpy as np
 
+from vinedata import codecs
 from vinedata import format as F
 from vinedata.errors import VineError
 from vinedata.store import open_h5
@@ -67,17 +68,15 @@ def _check_scan(f: h5py.File, sid: str, synthetic: bool, problems: list[str]) ->
                 problems.append(f"{ip}: missing")
                 continue
             ds = f[ip]
-            if not _expect(ds, ip, np.uint8, (F.N_POSITIONS, None, None, 3), problems):
+            stack = _image_stack_shape(ds, ip, problems)
+            if stack is None:
                 continue
-            if ds.chunks is not None and ds.chunks[0] != 1:
-                problems.append(f"{ip}: chunks {ds.chunks}, expected one image per chunk")
-            if pair in sizes and ds.shape[1:3] != sizes[pair]:
-                problems.append(f"{ip}: image size {ds.shape[1:3]} differs from the camera's "
+            if pair in sizes and stack[1:3] != sizes[pair]:
+                problems.append(f"{ip}: image size {stack[1:3]} differs from the camera's "
                                 f"{sizes[pair]}")
-            if shape is not None and ds.shape != shape:
-                problems.append(f"{ip}: shape {ds.shape} differs from the left image's {shape}")
-            shape = ds.shape
-            _per_image(ds, ip, problems, lambda img: None)
+            if shape is not None and stack != shape:
+                problems.append(f"{ip}: shape {stack} differs from the left image's {shape}")
+            shape = stack
         if shape is None:
             continue
         hw = shape[1:3]
@@ -117,6 +116,35 @@ def _check_scan(f: h5py.File, sid: str, synthetic: bool, problems: list[str]) ->
             _check_truth_maps(f, sid, pair, (F.N_POSITIONS, *hw), problems)
     if synthetic:
         _check_truth_skeleton(f, sid, problems)
+
+
+def _image_stack_shape(ds: h5py.Dataset, ip: str, problems: list[str]) -> tuple | None:
+    """The decoded (7, H, W, 3) shape of one camera's images, each image checked as stored
+    (a PNG's chunks and CRCs, or the pixel chunk read back); None when unusable."""
+    enc = ds.attrs.get(F.A_ENCODING, F.PIXELS)
+    enc = enc.decode() if isinstance(enc, bytes) else str(enc)
+    if enc not in F.IMAGE_ENCODINGS:
+        problems.append(f"{ip}: attribute {F.A_ENCODING}={enc!r}, expected one of "
+                        f"{list(F.IMAGE_ENCODINGS)}")
+        return None
+    if enc == F.PIXELS:
+        if not _expect(ds, ip, np.uint8, (F.N_POSITIONS, None, None, 3), problems):
+            return None
+        if ds.chunks is not None and ds.chunks[0] != 1:
+            problems.append(f"{ip}: chunks {ds.chunks}, expected one image per chunk")
+        _per_image(ds, ip, problems, lambda img: None)
+        return tuple(ds.shape)
+    if h5py.check_vlen_dtype(ds.dtype) != np.uint8 or ds.shape != (F.N_POSITIONS,):
+        problems.append(f"{ip}: encoding png needs variable-length uint8 ({F.N_POSITIONS},), "
+                        f"got {ds.dtype} {ds.shape}")
+        return None
+    try:
+        hw = (int(ds.attrs[F.A_IMAGE_HEIGHT]), int(ds.attrs[F.A_IMAGE_WIDTH]))
+    except (KeyError, TypeError, ValueError):
+        problems.append(f"{ip}: attributes {F.A_IMAGE_HEIGHT}/{F.A_IMAGE_WIDTH} missing")
+        return None
+    _per_image(ds, ip, problems, lambda buf: codecs.png_problem(buf, hw))
+    return (F.N_POSITIONS, *hw, 3)
 
 
 def _check_truth_maps(f: h5py.File, sid: str, pair: str, shape: tuple, problems: list[str]) -> None:

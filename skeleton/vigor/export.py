@@ -164,7 +164,7 @@ def export_pruning_weight(dataset_path: str | os.PathLike, clouds_path: str | os
                     for k in F.SKELETON_ARRAYS:
                         sg.create_dataset(k, data=a[k])
                 elif name in (F.E_CANE_POINTS, F.E_CORDON_POINTS, F.E_VIEWS):
-                    g.create_dataset(name, data=a, compression=F.COMPRESSION)
+                    g.create_dataset(name, data=a, **F.compressed(np.shape(a), per_image=name == F.E_VIEWS))
                 else:
                     g.create_dataset(name, data=a)
             n_weight += int(np.isfinite(attrs[F.A_PRUNING_WEIGHT]))

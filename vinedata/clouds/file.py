@@ -65,7 +65,7 @@ def write_scan_cloud(f, scan_id: str, res: dict) -> None:
     chunk = (min(max(n, 1), 1 << 16),)
     for name, (dtype, _) in F.CLOUD_ARRAYS.items():
         arr = np.ascontiguousarray(res[name], dtype)
-        kw = dict(chunks=chunk + arr.shape[1:], compression=F.COMPRESSION) if n else {}
+        kw = dict(F.compressed(arr.shape, per_image=False), chunks=chunk + arr.shape[1:]) if n else {}
         f.create_dataset(F.cloud_path(scan_id, name), data=arr, **kw)
     for pair, poses in res["poses"].items():
         f.create_dataset(F.cloud_pose_path(scan_id, pair), data=np.asarray(poses, np.float64))

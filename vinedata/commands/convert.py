@@ -73,6 +73,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pair-cameras", default=None, metavar="SPEC",
                    help="raw camera numbers of each pair (left,right); default 'side=0,1 down=2,3'")
     p.add_argument("--source", default="vine-stereo-144", help="root attribute 'source'")
+    p.add_argument("--images", choices=("png", "pixels"), default="png",
+                   help="png (default): store each camera PNG's own bytes, checked but not "
+                        "decoded (fast conversion, the release's size); pixels: decode to RGB "
+                        "with Blosc2 (2.5x faster image reads, e.g. for training)")
     add_scans(p)
     add_workers(p)
     p.add_argument("--strict", action="store_true",
@@ -105,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
                   label_map=_mapping(args.label_map, "--label-map"),
                   pruning_columns=_mapping(args.pruning_columns, "--pruning-columns"),
                   pruning_unit=args.pruning_unit, source=args.source, workers=args.workers,
-                  scans=args.scans, strict=args.strict, overwrite=args.overwrite)
+                  scans=args.scans, strict=args.strict, overwrite=args.overwrite,
+                  images=args.images)
     for p in res.problems:
         sys.stderr.write(f"warning: {p}\n")
     for n in res.notes:

@@ -1,7 +1,7 @@
-"""`vine data convert`: the lab's raw layout (vinedata.release.raw) into a v1 dataset file.
+"""`vine data convert`: the lab's raw layout (vinedata.release.raw) into a dataset file.
 
-Per scan, in worker processes: read the 28 rectified PNGs (BGR on disk, RGB in the
-file), the disparities, and the annotations of the left images; write the scan to its
+Per scan, in worker processes: read the 28 rectified PNGs (stored as the files' own bytes,
+checked but not decoded; `images="pixels"` decodes them to RGB instead), the disparities, and the annotations of the left images; write the scan to its
 own staging file `OUT.h5.staging/<scan>.h5` (atomically, so a staging file exists only
 when complete). The main process then copies the staged scans, in scan-id order, into
 `OUT.h5` (written to a temporary name and renamed) and removes the staging folder.
@@ -24,6 +24,7 @@ from typing import Callable
 import h5py
 import numpy as np
 
+from vinedata import codecs
 from vinedata import format as F
 from vinedata.atomic import atomic_path, check_writable
 from vinedata.errors import VineError
@@ -61,6 +62,7 @@ class ScanJob:
     staging: Path
     key: str
     negative_disparity_invalid: bool = True
+    images: str = F.PNG  # the image encoding written (vinedata.codecs)
 
 
 @dataclass
@@ -72,15 +74,29 @@ class ScanResult:
     input_bytes: int = 0
 
 
-def _read_png(path: Path, problems: list[Problem]) -> np.ndarray | None:
+def _read_image(path: Path, problems: list[Problem], encoding: str):
+    """(image, (height, width)) of one camera PNG, or None when unusable (a fatal problem).
+
+    Encoding png: the file's bytes themselves, checked chunk by chunk (CRCs) without
+    decoding; a valid PNG that is not 8-bit RGB (grey, RGBA, 16-bit, interlaced) is decoded
+    and written again as 8-bit RGB. Encoding pixels: the decoded RGB array.
+    """
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    buf = path.read_bytes()
+    problem, (h, w, depth, colour, interlace) = codecs.png_structure(buf)
+    if problem:
+        problems.append(Problem(str(path), f"unreadable PNG: {problem}", fatal=True))
+        return None
+    if encoding == F.PNG and codecs.is_rgb8(depth, colour, interlace):
+        return np.frombuffer(buf, np.uint8), (h, w)
+    img = cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_COLOR)
     if img is None:
-        problems.append(Problem(str(path), "unreadable PNG", fatal=True))
+        problems.append(Problem(str(path), "unreadable PNG: does not decode", fatal=True))
         return None
     # OpenCV decodes BGR; the format holds RGB (cvtColor: one SIMD pass, in place)
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB, dst=img)
+    img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB, dst=img)
+    return (codecs.encode_png(img) if encoding == F.PNG else img), img.shape[:2]
 
 
 def read_scan(job: ScanJob) -> tuple[F.Scan | None, list[Problem], int]:
@@ -105,28 +121,30 @@ def read_scan(job: ScanJob) -> tuple[F.Scan | None, list[Problem], int]:
                                             f"{pos})", fatal=True))
                     continue
                 nbytes += p.stat().st_size
-                img = _read_png(p, problems)
-                if img is None:
+                got = _read_image(p, problems, job.images)
+                if got is None:
                     continue
+                img, hw = got
                 if shape is None:
-                    shape = img.shape
+                    shape = hw
                     cal = (job.cameras or {}).get(pair)
-                    if cal is not None and shape[:2] != (cal.height, cal.width):
+                    if cal is not None and shape != (cal.height, cal.width):
                         problems.append(Problem(str(p), f"image is {shape[1]}x{shape[0]}, the "
                                                         f"calibration says {cal.width}x"
                                                         f"{cal.height}", fatal=True))
-                elif img.shape != shape:
-                    problems.append(Problem(str(p), f"image is {img.shape[1]}x{img.shape[0]}, "
+                elif hw != shape:
+                    problems.append(Problem(str(p), f"image is {hw[1]}x{hw[0]}, "
                                                     f"other images of the pair {shape[1]}x"
                                                     f"{shape[0]}", fatal=True))
                     continue
                 imgs.append(img)
             if len(imgs) == F.N_POSITIONS:
-                stacks[side] = np.stack(imgs)
+                stacks[side] = (codecs.PngStack(imgs, *shape) if job.images == F.PNG
+                                else np.stack(imgs))
         if any(p.fatal for p in problems):
             continue
         images[pair] = stacks
-        h, w = shape[:2]
+        h, w = shape
         found = [r.disparities.get((cams, pos)) for pos in range(F.N_POSITIONS)]
         if any(p is not None for p in found):
             disp = np.full((F.N_POSITIONS, h, w), np.nan, np.float32)
@@ -246,6 +264,7 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
             pruning_columns: dict[str, str] | None = None,
             pruning_unit: str | None = None,
             source: str = SOURCE, workers: int = 1, strict: bool = False,
+            images: str = F.PNG,
             scans: str | list[str] | None = None,
             overwrite: bool = False, progress: bool = True,
             on_scan: Callable[[ScanResult], None] | None = None) -> ConvertResult:
@@ -263,6 +282,8 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
 
     raw = Path(raw)
     check_workers(workers)
+    if images not in F.IMAGE_ENCODINGS:
+        raise VineError(f"--images must be one of {', '.join(F.IMAGE_ENCODINGS)}, got {images!r}")
     out = check_writable(out, overwrite)
     label_sources = [Path(p) for p in labels] if labels else (
         [raw / ANNOTATIONS_DIR] if (raw / ANNOTATIONS_DIR).is_dir() else [])
@@ -318,7 +339,8 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
               "pruning": str(pruning) if pruning else None,
               "scans_table": str(scans_table) if scans_table else None,
               "calibration": cal_name, "pair_cameras": pair_cameras, "label_map": label_map or {},
-              "pruning_columns": pruning_columns or {}, "pruning_unit": pruning_unit}
+              "pruning_columns": pruning_columns or {}, "pruning_unit": pruning_unit,
+              "images": images}
     stage = staging_dir(out)
     jobs = []
     for s in raw_scans:
@@ -336,7 +358,7 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
                  if pair in cal.cameras} if cal else None)
         jobs.append(ScanJob(raw=s, pair_cameras=pair_cameras, annotations=ann, cameras=cams,
                             attrs=attrs, staging=stage / f"{s.scan_id}.h5",
-                            key=_job_key(s, params, attrs, ann, cams)))
+                            key=_job_key(s, params, attrs, ann, cams), images=images))
     if strict and problems:
         raise VineError(f"{problems[0]} (and {len(problems) - 1} more problem(s); --strict)"
                         if len(problems) > 1 else f"{problems[0]} (--strict)")

@@ -68,13 +68,12 @@ def _export_scan(job: _ScanJob) -> dict:
         for pair in r.pairs:
             cams = job.pair_cameras[pair]
             for side, cam in zip(F.SIDES, cams):
-                stack = r.image(pair, side)
-                for pos in range(stack.shape[0]):
+                for pos in range(F.N_POSITIONS):
                     p = (nested_image(tmp, sid, cam, pos) if naming == "nested"
                          else flat_dir / flat_image_name(sid, cam, pos))
                     p.parent.mkdir(parents=True, exist_ok=True)
-                    if not cv2.imwrite(str(p), np.ascontiguousarray(stack[pos][..., ::-1])):
-                        raise VineError(f"{p}: could not write PNG")
+                    # stored PNG bytes go out as they came in; pixels are encoded here
+                    p.write_bytes(r.image_bytes(pair, side, pos).tobytes())
             if r.has_disparity(pair):
                 disp = r.disparity(pair)
                 for pos in range(disp.shape[0]):
