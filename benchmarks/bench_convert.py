@@ -73,6 +73,8 @@ def codec_write_seconds(src: Path, out: Path) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scans", type=int, default=2)
+    ap.add_argument("--dataset", default=None, help="export this dataset file instead of "
+                                                     "synthesizing one (e.g. full-resolution scans)")
     ap.add_argument("--preset", default="small", help="synth preset (test, small, full)")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--labelled-fraction", type=float, default=0.05,
@@ -89,8 +91,8 @@ def main(argv=None) -> int:
 
     work = Path(tempfile.mkdtemp(prefix="bench_convert.", dir=args.tmp))
     try:
-        src = synthesize(work / "src.h5", args.scans, seed=0, preset=args.preset,
-                         labelled_fraction=args.labelled_fraction)
+        src = args.dataset or synthesize(work / "src.h5", args.scans, seed=0, preset=args.preset,
+                                         labelled_fraction=args.labelled_fraction)
         raw = export_raw(src, work / "raw", naming="nested", labels="coco", progress=False)
         mb = tree_bytes(raw) / 1e6
         copy_tree(raw, work / "warm")  # warms the page cache for both contenders
@@ -103,14 +105,14 @@ def main(argv=None) -> int:
             shutil.rmtree(work / f"copy{i}")
         copy_mbs = mb / min(copy_s)
         copy_cpu_mbs = mb / min(copy_cpu)
-        print(f"raw input: {args.scans} scan(s), preset {args.preset}, {mb:.1f} MB "
+        print(f"raw input: {args.dataset or f'{args.scans} scan(s), preset {args.preset}'}, {mb:.1f} MB "
               f"({sum(1 for p in raw.rglob('*') if p.is_file())} files), labelled fraction "
               f"{args.labelled_fraction}, {os.cpu_count()} CPUs", flush=True)
         print(f"file copy:             {copy_mbs:8.1f} MB/s  (best of {args.repeats}); "
               f"{copy_cpu_mbs:.0f} MB per CPU-second", flush=True)
         disp_s = min(codec_write_seconds(src, work / "codec.h5") for _ in range(args.repeats))
-        print(f"disparity codec alone: {disp_s:8.2f} s for the disparities (Blosc2/Zstd-1 + "
-              "shuffle, one process)", flush=True)
+        print(f"disparity codec alone: {disp_s:8.2f} s for the disparities (shuffle + Zstd-1, "
+              "one process)", flush=True)
         for images in args.images:
             for w in args.workers:
                 times, cpus = [], []

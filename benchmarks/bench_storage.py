@@ -11,8 +11,8 @@ PNG images as OpenCV writes them, float32 .npy disparities, `vine data export-ra
 speed (MB/s of decoded data), the time to read one whole image back (median over every
 image, cold chunk cache), and a random read of 200 images.
 
-Images:   lzf (today), gzip-1, Blosc2/Zstd level 5 with byte-shuffle (hdf5plugin,
-          multi-threaded), and the PNG bytes themselves (an opaque uint8 array per image,
+Images:   lzf (version 2), gzip-1, Blosc2/Zstd level 5 with byte-shuffle and level 1
+          (hdf5plugin), plain Zstd-1 (version 3 "pixels"), and the PNG bytes themselves (an opaque uint8 array per image,
           decoded with cv2.imdecode on read: what storing the release's own bytes costs).
 Disparity: float32 lzf (version 2), fixed-point int16 at 1/16 px (OpenCV's matchers' own
           output; invalid = -16, exact for their output) with lzf and with Blosc2/Zstd, and
@@ -69,13 +69,16 @@ def raw_tree_bytes(images, disps) -> int:
 def image_codecs():
     import hdf5plugin
 
+    from vinedata import codecs
+
     return {
         "lzf (version 2)": dict(compression="lzf"),
         "gzip-1": dict(compression="gzip", compression_opts=1),
         "blosc2-zstd5+shuffle": dict(**hdf5plugin.Blosc2(cname="zstd", clevel=5,
                                                            filters=hdf5plugin.Blosc2.SHUFFLE)),
-        "blosc2-zstd1 (version 3 pixels)": dict(**hdf5plugin.Blosc2(
-            cname="zstd", clevel=1, filters=hdf5plugin.Blosc2.NOFILTER)),
+        "blosc2-zstd1": dict(**hdf5plugin.Blosc2(cname="zstd", clevel=1,
+                                                  filters=hdf5plugin.Blosc2.NOFILTER)),
+        "zstd-1 (version 3 pixels)": codecs.pixel_codec(),
     }
 
 
@@ -235,7 +238,7 @@ def full_reads(full: str, work: Path) -> dict:
         sid = sorted(f[F.SCANS])[0]
         images = [f[F.image_path(sid, p, s)][i] for p in F.PAIRS for s in F.SIDES for i in range(7)]
     out = {}
-    for name in ("version 2 (lzf)", "version 3 pixels (Blosc2/Zstd-1)", "version 3 png (PNG bytes)"):
+    for name in ("version 2 (lzf)", "version 3 pixels (Zstd-1)", "version 3 png (PNG bytes)"):
         path = work / "full_read.h5"
         with h5py.File(path, "w") as f:
             for i, im in enumerate(images):
@@ -286,11 +289,14 @@ def main(argv=None) -> int:
         for name, kw in {**image_codecs(), "png bytes (version 3 png)": None}.items():
             res["images"][name] = bench_images(work, images, name, kw, a.repeat)
         blosc = dict(**hdf5plugin.Blosc2(cname="zstd", clevel=5, filters=hdf5plugin.Blosc2.SHUFFLE))
-        ours = dict(**hdf5plugin.Blosc2(cname="zstd", clevel=1, filters=hdf5plugin.Blosc2.SHUFFLE))
+        from vinedata import codecs
+
+        b2z1 = dict(**hdf5plugin.Blosc2(cname="zstd", clevel=1, filters=hdf5plugin.Blosc2.SHUFFLE))
         for name, kw, fixed in (("float32 lzf (version 2)", dict(compression="lzf"), False),
                                 ("int16 1/16 px lzf", dict(compression="lzf"), True),
                                 ("int16 1/16 px blosc2-zstd5+shuffle", blosc, True),
-                                ("float32 blosc2-zstd1+shuffle (version 3)", ours, False)):
+                                ("float32 blosc2-zstd1+shuffle", b2z1, False),
+                                ("float32 shuffle + zstd-1 (version 3)", codecs.array_codec(), False)):
             res["disparity"][name] = bench_disp(work, disps, name, kw, fixed)
         n_scans = min(a.scans, len(VineFileIds(dataset)))
         res["files"] = {}

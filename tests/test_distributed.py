@@ -344,3 +344,29 @@ def test_clouds_on_a_local_cluster_equal_the_process_pool(made, tmp_path, capsys
     with h5py.File(out) as f:
         assert json.loads(f.attrs[F.A_PARAMS])["scans"] == made["ids"]
     assert np.array_equal(sorted(os.listdir(tmp_path)), ["c.h5"])
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def test_map_dask_redoes_the_job_of_a_killed_worker(tmp_path, cluster):
+    from vinedata.distributed import map_dask
+
+    marker = str(tmp_path / "died")
+    got = sorted(map_dask(partial(die_once, marker, _square), [1, 2, 3], cluster))
+    assert got == [1, 4, 9] and os.path.exists(marker)
+
+
+def test_convert_on_dask_equals_the_process_pool(made, tmp_path, capsys, cluster):
+    from vinedata.atomic import sha256_file
+    from vinedata.release.convert import convert
+    from vinedata.release.export import export_raw
+
+    raw = export_raw(made["dataset"], tmp_path / "raw", progress=False)
+    convert(raw, tmp_path / "pool.h5", progress=False)
+    rc, _, err = vine_run(["data", "convert", str(raw), str(tmp_path / "dask.h5"),
+                           "--scheduler", cluster], capsys)
+    assert rc == 0, err
+    assert sha256_file(tmp_path / "dask.h5") == sha256_file(tmp_path / "pool.h5")
+    assert validate(tmp_path / "dask.h5") == []

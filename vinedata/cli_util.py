@@ -70,14 +70,19 @@ def add_scans(p: argparse.ArgumentParser) -> None:
                         "slice: 0:2, 5:) or comma-separated scan ids (default: all)")
 
 
-def add_dask(p: argparse.ArgumentParser) -> None:
-    """`--scheduler ADDRESS|local`, `--shards N`, `--keep-shards`: per-scan work as Dask
-    tasks, one shard file each, merged at the end (vinedata.distributed), the same on every
-    command."""
+def add_scheduler(p: argparse.ArgumentParser) -> None:
+    """`--scheduler ADDRESS|local`: the scans as Dask tasks instead of the process pool."""
     p.add_argument("--scheduler", metavar="ADDRESS|local", default=None,
                    help="run the scans on Dask: 'local' starts a local cluster of --workers "
                         "processes; an address (tcp://host:8786) uses a running scheduler, whose "
                         "workers must see the input and output paths (default: the process pool)")
+
+
+def add_dask(p: argparse.ArgumentParser) -> None:
+    """`--scheduler ADDRESS|local`, `--shards N`, `--keep-shards`: per-scan work as Dask
+    tasks, one shard file each, merged at the end (vinedata.distributed), the same on every
+    command."""
+    add_scheduler(p)
     p.add_argument("--shards", type=int, metavar="N", default=None,
                    help="with --scheduler: split the scans into N shards, one Dask task and "
                         "one shard file (OUT.shards/) each (default: one per scan)")

@@ -289,6 +289,56 @@ def _run_tasks(fn: Callable[[ShardTask], Any], tasks: list[ShardTask], scheduler
     return resumed
 
 
+def _call(fn: Callable[[Any], Any], job: Any) -> tuple[str, Any]:
+    """What a Dask worker runs for one job of `map_dask`: bad input comes back, not raised
+    (a VineError would fail the same way on every retry)."""
+    try:
+        return "ok", fn(job)
+    except VineError as e:
+        return "error", str(e)
+
+
+def map_dask(fn: Callable[[Any], Any], jobs: Sequence[Any], scheduler: str, workers: int = 1,
+             retries: int = RETRIES, name: str = "job",
+             describe: Callable[[Any], str] = str) -> Iterator[Any]:
+    """`fn(job)` for each job as one Dask task each, yielded in the order they finish.
+
+    For per-scan work whose tasks write files of their own atomically (the conversion's
+    staging files): a worker that dies is replaced and its task rerun by the scheduler, a
+    task that raises is retried `retries` times, a VineError stops the run with its line.
+    `fn` and the jobs must be picklable and name their files by absolute paths.
+    """
+    if not jobs:
+        return
+    with connect(scheduler, workers) as client:
+        from concurrent.futures import CancelledError
+
+        from dask.distributed import as_completed
+        from distributed.comm.core import CommClosedError
+        from distributed.scheduler import KilledWorker
+
+        run = uuid.uuid4().hex[:8]
+        futures = {client.submit(_call, fn, job, retries=retries, pure=False,
+                                 key=f"vine-{run}-{name}-{i}"): job for i, job in enumerate(jobs)}
+        try:
+            for fut in as_completed(futures):
+                try:
+                    status, value = fut.result()
+                except KilledWorker:
+                    raise VineError(f"{describe(futures[fut])}: every worker that ran this "
+                                    f"{name} died (out of memory?); run the same command again "
+                                    "to resume") from None
+                except (CancelledError, CommClosedError):
+                    raise VineError(f"--scheduler {scheduler}: lost the connection to the Dask "
+                                    "scheduler; run the same command again to resume") from None
+                if status == "error":
+                    raise VineError(value)
+                yield value
+        finally:
+            with contextlib.suppress(Exception):  # a scheduler gone takes no cancel
+                client.cancel(list(futures))
+
+
 __all__ = ["CONNECT_TIMEOUT_S", "LOCAL", "RETRIES", "ShardTask", "ShardedRun", "check_options",
-           "connect", "plan_shards", "run_key", "run_sharded", "shard_done", "shard_folder",
-           "split_scans"]
+           "connect", "map_dask", "plan_shards", "run_key", "run_sharded", "shard_done",
+           "shard_folder", "split_scans"]

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from vinedata.cli_util import add_json, add_overwrite, add_scans, add_workers, print_json
+from vinedata.cli_util import (add_json, add_overwrite, add_scans, add_scheduler, add_workers,
+                               print_json)
 from vinedata.errors import VineError
 
 
@@ -79,6 +80,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "with Blosc2 (2.5x faster image reads, e.g. for training)")
     add_scans(p)
     add_workers(p)
+    add_scheduler(p)
     p.add_argument("--strict", action="store_true",
                    help="stop at the first problem instead of skipping bad scans")
     add_overwrite(p)
@@ -110,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
                   pruning_columns=_mapping(args.pruning_columns, "--pruning-columns"),
                   pruning_unit=args.pruning_unit, source=args.source, workers=args.workers,
                   scans=args.scans, strict=args.strict, overwrite=args.overwrite,
-                  images=args.images)
+                  images=args.images, scheduler=args.scheduler)
     for p in res.problems:
         sys.stderr.write(f"warning: {p}\n")
     for n in res.notes:

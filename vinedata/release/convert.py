@@ -249,6 +249,17 @@ def _job_key(raw: RawScan, params: dict, attrs: dict, ann: dict, cams) -> str:
     return h.hexdigest()
 
 
+def _absolute(job: ScanJob) -> ScanJob:
+    """The job with every path absolute (its key, naming the inputs, stays as it is)."""
+    from dataclasses import replace
+
+    r = job.raw
+    raw = replace(r, folder=r.folder.absolute(),
+                  images={k: p.absolute() for k, p in r.images.items()},
+                  disparities={k: p.absolute() for k, p in r.disparities.items()})
+    return replace(job, raw=raw, staging=job.staging.absolute())
+
+
 def _auto(raw: Path, name: str) -> Path | None:
     p = raw / name
     return p if p.exists() else None
@@ -264,7 +275,7 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
             pruning_columns: dict[str, str] | None = None,
             pruning_unit: str | None = None,
             source: str = SOURCE, workers: int = 1, strict: bool = False,
-            images: str = F.PNG,
+            images: str = F.PNG, scheduler: str | None = None,
             scans: str | list[str] | None = None,
             overwrite: bool = False, progress: bool = True,
             on_scan: Callable[[ScanResult], None] | None = None) -> ConvertResult:
@@ -277,6 +288,11 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
 
     A run that is refused (`strict`, or no scan converts) removes the staging folder it
     made; only an interrupted run (Ctrl-C, a crash, SIGKILL) leaves it, for resuming.
+
+    `scheduler` ("local" or a Dask scheduler's address) runs the per-scan reads as Dask
+    tasks (`vinedata.distributed.map_dask`) instead of the process pool: each task writes
+    its scan's staging file atomically, a dead worker's scan is redone, and the assembly
+    is the same, so the output is byte-identical to a pool run's.
     """
     from vinedata.progress import progress as bar
 
@@ -368,7 +384,16 @@ def convert(raw: str | os.PathLike, out: str | os.PathLike, *,
     total_bytes = 0
     pb = bar(total=len(jobs), desc="convert", unit="scan", disable=not progress)
     try:
-        with closing(map_jobs(convert_scan, jobs, workers, initializer=_init_worker)) as done:
+        if scheduler:
+            from vinedata.distributed import map_dask
+
+            # a worker elsewhere finds only absolute paths
+            jobs = [_absolute(j) for j in jobs]
+            done = map_dask(convert_scan, jobs, scheduler, workers, name="scan",
+                            describe=lambda j: f"{j.raw.scan_id} ({j.staging})")
+        else:
+            done = map_jobs(convert_scan, jobs, workers, initializer=_init_worker)
+        with closing(done):
             for res in done:
                 results.append(res)
                 total_bytes += res.input_bytes
