@@ -22,7 +22,7 @@ Whole files: the synthetic dataset rewritten three ways, MB per scan: version 2 
 array lzf), version 3 as `vine data synth` writes it (images "pixels"), and version 3 as
 `vine data convert` writes it (images "png"); for each the training DataLoader's
 throughput (VineDataModule, 256 px crops, geometric augmentation, rare crops 0.5, 2
-workers, the same batches). `--full` adds the time to read one full-resolution image in
+workers, the same batches), without and with its decoded-image cache (cache_mb). `--full` adds the time to read one full-resolution image in
 each encoding (median over its 28 images, cold chunk cache).
 """
 
@@ -204,19 +204,21 @@ def rewrite(dataset: str, out: Path, mode: str, n_scans: int) -> None:
             sc.group.visititems(copy)
 
 
-def loader_rate(path: Path, batches: int) -> float:
-    """Training samples per second through the DataLoader that `vine train fit` uses."""
+def loader_rate(path: Path, batches: int, cache_mb: float) -> float:
+    """Training samples per second through the DataLoader that `vine train fit` uses, over
+    `batches` batches after the first (several epochs of this small split)."""
     import torch
 
     from training.data import VineDataModule
 
     torch.manual_seed(0)
     dm = VineDataModule(str(path), scale=1.0, crop=256, augment="geometric", batch_size=8,
-                        num_workers=2, rare_crops=0.5, split=(0.8, 0.1, 0.1))
+                        num_workers=2, rare_crops=0.5, split=(0.8, 0.1, 0.1), cache_mb=cache_mb)
     dm.setup("fit")
+    loader = dm.train_dataloader()  # one loader, persistent workers: as in Trainer.fit
     n, t = 0, None
     while n < batches:
-        for i, b in enumerate(dm.train_dataloader()):
+        for b in loader:
             if t is None:  # the first batch pays for the workers' start
                 t = time.perf_counter()
                 continue
@@ -305,7 +307,8 @@ def main(argv=None) -> int:
             path = work / f"file_{mode}.h5"
             rewrite(dataset, path, mode, n_scans)
             res["files"][label] = {"mb_per_scan": path.stat().st_size / 1e6 / n_scans,
-                                   "samples_per_s": loader_rate(path, a.loader_batches)}
+                                   "samples_per_s": loader_rate(path, a.loader_batches, 256.0),
+                                   "samples_per_s_uncached": loader_rate(path, a.loader_batches, 0)}
             path.unlink()
         if a.full:
             res["full_read_ms"] = full_reads(a.full, work)
@@ -326,12 +329,15 @@ def main(argv=None) -> int:
     print(f"images + disparity vs raw tree: version 2 {v2 / raw_tree:.2f}×, smallest candidates "
           f"{(best_i + best_d) / raw_tree:.2f}×")
     print()
-    print("| whole file | MB per scan | × version 2 | DataLoader samples/s | × version 2 |")
-    print("| --- | --- | --- | --- | --- |")
+    print("| whole file | MB per scan | × version 2 | DataLoader samples/s, no cache | × version 2 "
+          "| with cache_mb 256 (the default) | × version 2 without |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     base = res["files"]["version 2 (lzf)"]
     for k, v in res["files"].items():
         print(f"| {k} | {v['mb_per_scan']:.1f} | {v['mb_per_scan'] / base['mb_per_scan']:.2f} | "
-              f"{v['samples_per_s']:.1f} | {v['samples_per_s'] / base['samples_per_s']:.2f} |")
+              f"{v['samples_per_s_uncached']:.1f} | "
+              f"{v['samples_per_s_uncached'] / base['samples_per_s_uncached']:.2f} | "
+              f"{v['samples_per_s']:.1f} | {v['samples_per_s'] / base['samples_per_s_uncached']:.2f} |")
     if "full_read_ms" in res:
         print()
         print("| full-resolution image read | ms (median) |")

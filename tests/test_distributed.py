@@ -370,3 +370,13 @@ def test_convert_on_dask_equals_the_process_pool(made, tmp_path, capsys, cluster
     assert rc == 0, err
     assert sha256_file(tmp_path / "dask.h5") == sha256_file(tmp_path / "pool.h5")
     assert validate(tmp_path / "dask.h5") == []
+
+
+def test_vigor_feature_pass_on_dask_equals_the_process_pool(made, cluster):
+    from skeleton.vigor.features import feature_table
+
+    pool = feature_table(made["dataset"], made["clouds"], made["skeletons"])
+    dask = feature_table(made["dataset"], made["clouds"], made["skeletons"], scheduler=cluster)
+    assert dask.scan_ids == pool.scan_ids == made["ids"]
+    assert np.array_equal(dask.X, pool.X) and np.array_equal(dask.y, pool.y)
+    assert np.array_equal(dask.cane_area_m2, pool.cane_area_m2)

@@ -269,6 +269,32 @@ def test_labelled_images_and_scan_images(tiny4, tmp_path):
         LabelledImages(path)[0]
 
 
+def test_image_cache_serves_repeat_reads_within_its_budget(tiny4):
+    from vinedata.torch_data import LabelledImages
+
+    one = 32 * 40 * 3 + 32 * 40  # an image and its mask, in bytes
+    ds = LabelledImages(tiny4, cache_mb=2.5 * one / 2**20)  # room for two
+    calls = []
+    read = ds._read
+    ds._read = lambda ref: calls.append(ref) or read(ref)
+    a = ds.read(ds.refs[0])
+    b = ds.read(ds.refs[0])
+    assert b[0] is a[0] and b[1] is a[1] and len(calls) == 1  # a hit: no read, the same arrays
+    ds.read(ds.refs[1])
+    ds.read(ds.refs[0])  # refs[0] becomes the most recent, so refs[1] is dropped next
+    ds.read(ds.refs[2])
+    assert list(ds._cache) == [ds.refs[0], ds.refs[2]] and ds._cached == 2 * one
+    assert len(calls) == 3
+    item = ds[0]
+    item["image"][:] = 0  # items are copies: changing one leaves the cache alone
+    assert ds.read(ds.refs[0])[0].any()
+    none = LabelledImages(tiny4)
+    none.read(none.refs[0])
+    assert not none._cache
+    with pytest.raises(VineError, match="cache_mb must be >= 0"):
+        LabelledImages(tiny4, cache_mb=-1)
+
+
 # -- LightningCLI ------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")

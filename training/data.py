@@ -142,6 +142,8 @@ class VineDataModule(L.LightningDataModule):
         predict_scans: scans to predict (all when empty).
         rare_crops: share of training crops placed around a pixel of a rare class (0..1).
         rare_classes: the classes those crops look for (names).
+        cache_mb: MB of decoded, scaled images each DataLoader worker keeps for the next
+            epochs (0 = read every image every time).
     """
 
     def __init__(self, path: str, scale: float = 0.5, crop: int = 128, augment: str = "geometric",
@@ -149,7 +151,8 @@ class VineDataModule(L.LightningDataModule):
                  split: tuple[float, float, float] = (0.7, 0.2, 0.1), split_by: str = "image",
                  pairs: tuple[str, ...] = F.PAIRS, predict_scans: list[str] | None = None,
                  rare_crops: float = 0.0,
-                 rare_classes: tuple[str, ...] = ("cordon", "post", "leaf", "sign")):
+                 rare_classes: tuple[str, ...] = ("cordon", "post", "leaf", "sign"),
+                 cache_mb: float = 256.0):
         super().__init__()
         if not 0 <= rare_crops <= 1:
             raise VineError(f"rare_crops must be a share in [0, 1], got {rare_crops}")
@@ -170,6 +173,9 @@ class VineDataModule(L.LightningDataModule):
         self.predict_scans = list(predict_scans or [])
         self.rare_crops = float(rare_crops)
         self.rare_classes = [F.CLASSES.index(c) for c in rare_classes]
+        if not cache_mb >= 0:
+            raise VineError(f"cache_mb must be >= 0, got {cache_mb}")
+        self.cache_mb = float(cache_mb)
         self.split: dict[str, list[ImageRef]] | None = None
         self._restored: dict | None = None
 
@@ -214,7 +220,7 @@ class VineDataModule(L.LightningDataModule):
             self._check_restored()
         kw = dict(path=self.path, scale=self.scale)
         self.sets = {
-            "train": Transformed(LabelledImages(refs=split["train"], **kw),
+            "train": Transformed(LabelledImages(refs=split["train"], cache_mb=self.cache_mb, **kw),
                                  train_transform(self.augment, self.crop),
                                  rare_crops=self.rare_crops, rare_classes=self.rare_classes,
                                  pre_crop=first_crop_size(self.augment, self.crop),

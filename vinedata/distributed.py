@@ -300,8 +300,9 @@ def _call(fn: Callable[[Any], Any], job: Any) -> tuple[str, Any]:
 
 def map_dask(fn: Callable[[Any], Any], jobs: Sequence[Any], scheduler: str, workers: int = 1,
              retries: int = RETRIES, name: str = "job",
-             describe: Callable[[Any], str] = str) -> Iterator[Any]:
-    """`fn(job)` for each job as one Dask task each, yielded in the order they finish.
+             describe: Callable[[Any], str] = str, ordered: bool = False) -> Iterator[Any]:
+    """`fn(job)` for each job as one Dask task each, yielded in the order they finish (in
+    the jobs' order with `ordered`, as `vinedata.parallel.map_jobs` yields).
 
     For per-scan work whose tasks write files of their own atomically (the conversion's
     staging files): a worker that dies is replaced and its task rerun by the scheduler, a
@@ -321,7 +322,7 @@ def map_dask(fn: Callable[[Any], Any], jobs: Sequence[Any], scheduler: str, work
         futures = {client.submit(_call, fn, job, retries=retries, pure=False,
                                  key=f"vine-{run}-{name}-{i}"): job for i, job in enumerate(jobs)}
         try:
-            for fut in as_completed(futures):
+            for fut in (list(futures) if ordered else as_completed(futures)):
                 try:
                     status, value = fut.result()
                 except KilledWorker:

@@ -5,6 +5,7 @@ of every scan (for prediction). Files are opened lazily, so both work in DataLoa
 from __future__ import annotations
 
 import os
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import cv2
@@ -68,10 +69,18 @@ class LabelledImages(Dataset):
     """Labelled images and masks: item = {"image": uint8 (3,H,W), "mask": int64 (H,W), "ref"}.
 
     `scale` downsizes both on reading (CPU training); 255 stays 255 (ignored by the loss).
+    `cache_mb`: each process (each DataLoader worker) keeps up to this many MB of images
+    read, decoded and scaled, least recently used dropped first; training reads every image
+    once per epoch, so from the second epoch on a cached image costs no read or PNG decode.
     """
 
     def __init__(self, path: str | os.PathLike, refs: list[ImageRef] | None = None,
-                 scale: float = 1.0, pairs: tuple[str, ...] = F.PAIRS):
+                 scale: float = 1.0, pairs: tuple[str, ...] = F.PAIRS, cache_mb: float = 0.0):
+        if not cache_mb >= 0:
+            raise VineError(f"cache_mb must be >= 0, got {cache_mb}")
+        self.cache_bytes = int(cache_mb * 2**20)
+        self._cache: OrderedDict[ImageRef, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._cached = 0
         self.vf = VineFile(path)
         self.refs = list(refs) if refs is not None else labelled_images(self.vf, pairs)
         if not self.refs:
@@ -84,6 +93,21 @@ class LabelledImages(Dataset):
         return len(self.refs)
 
     def read(self, ref: ImageRef) -> tuple[np.ndarray, np.ndarray]:
+        hit = self._cache.get(ref)
+        if hit is not None:
+            self._cache.move_to_end(ref)
+            return hit
+        image, mask = self._read(ref)
+        size = image.nbytes + mask.nbytes
+        if size <= self.cache_bytes:
+            while self._cached + size > self.cache_bytes:
+                _, (i, m) = self._cache.popitem(last=False)
+                self._cached -= i.nbytes + m.nbytes
+            self._cache[ref] = (image, mask)
+            self._cached += size
+        return image, mask
+
+    def _read(self, ref: ImageRef) -> tuple[np.ndarray, np.ndarray]:
         scan = self.vf.scan(ref.scan_id)
         image = scan.image(ref.pair, "left", ref.pos)
         mask = scan.labels(ref.pair, ref.pos)

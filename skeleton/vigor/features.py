@@ -191,7 +191,8 @@ def feature_table(dataset: str | os.PathLike, clouds: str | os.PathLike,
                   masks: str | os.PathLike | None = None, method: str = "graph",
                   skeleton_params: dict | None = None,
                   progress: Callable | None = None, scans: str | Sequence[str] | None = None,
-                  workers: int = 1, pole: str = "measured") -> FeatureTable:
+                  workers: int = 1, pole: str = "measured",
+                  scheduler: str | None = None) -> FeatureTable:
     """Features of every vine with a known pruning weight and a cloud.
 
     `masks` None: cane pixels (and Kicherer's area) from the true masks; else from that
@@ -199,6 +200,8 @@ def feature_table(dataset: str | os.PathLike, clouds: str | os.PathLike,
     selects among the clouds file's scans (`vinedata.scans.select_scans`); vines are
     measured in `workers` processes (`vinedata.parallel.map_jobs`). `pole`: "measured"
     (from the clouds file) or "truth" (the dataset attribute; `pole_distance_of`).
+    `scheduler` ("local" or a Dask scheduler's address): one Dask task per vine instead
+    (`vinedata.distributed.map_dask`), the same rows in the same order.
     """
     from vinedata.clouds.file import cloud_scan_ids
     from vinedata.parallel import map_jobs
@@ -225,10 +228,21 @@ def feature_table(dataset: str | os.PathLike, clouds: str | os.PathLike,
         lacking = [s for s in ids if s not in masked]
         if lacking:
             raise VineError(f"{masks}: no masks for scan {lacking[0]!r}")
-    jobs = [(dataset_path, str(clouds), sid, None if skeletons is None else str(skeletons),
-             None if masks is None else str(masks), method, skeleton_params, pole)
-            for sid in ids]
-    results = map_jobs(vine_row, jobs, workers)
+    if scheduler:  # a worker elsewhere finds only absolute paths
+        def path(p):
+            return None if p is None else str(Path(p).absolute())
+    else:
+        def path(p):
+            return None if p is None else str(p)
+    jobs = [(path(dataset_path), path(clouds), sid, path(skeletons), path(masks), method,
+             skeleton_params, pole) for sid in ids]
+    if scheduler:
+        from vinedata.distributed import map_dask
+
+        results = map_dask(vine_row, jobs, scheduler, workers, name="vine", ordered=True,
+                           describe=lambda j: f"scan {j[2]}")
+    else:
+        results = map_jobs(vine_row, jobs, workers)
     it = progress(results, total=len(jobs), desc="vigor features", unit="vine") if progress \
         else results
     rows, ys, areas = [], [], []

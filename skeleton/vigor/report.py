@@ -93,14 +93,15 @@ def vigor_report(dataset: str | os.PathLike, clouds: str | os.PathLike,
                  folds: int = 100, test_size: float = 0.3, seed: int = 0, method: str = "graph",
                  out_dir: str | os.PathLike | None = None,
                  progress: Callable | None = None, scans: str | Sequence[str] | None = None,
-                 workers: int = 1, overwrite: bool = False, pole: str = "measured"
-                 ) -> dict[str, Any]:
+                 workers: int = 1, overwrite: bool = False, pole: str = "measured",
+                 scheduler: str | None = None) -> dict[str, Any]:
     """Table I (ours vs both baselines), Fig. 8 (drop-one) and the true-feature ceiling.
 
     `source` "truth": cane pixels and area from the true masks, 3D features from `clouds`;
     "predicted": from the `masks` file, 3D features from `predicted_clouds` (else `clouds`);
     "both": each, on the same vines and splits. Default: "both" with masks, else "truth".
-    Figures already in `out_dir` are refused before any work unless `overwrite`. A test
+    Figures already in `out_dir` are refused before any work unless `overwrite`.
+    `scheduler` runs the per-vine feature pass on Dask (`feature_table`). A test
     split of fewer than MIN_TEST_VINES vines is warned about (`warnings`, and the
     report's "warnings" list), not refused: the small sets of the demo and of a first
     try still give RMSE and the pooled R², and the run says plainly what R² is worth.
@@ -131,11 +132,11 @@ def vigor_report(dataset: str | os.PathLike, clouds: str | os.PathLike,
     if "truth" in names:
         tables["truth"] = feature_table(dataset, clouds, skeletons, None, method,
                                         progress=progress, scans=scans, workers=workers,
-                                        pole=pole)
+                                        pole=pole, scheduler=scheduler)
     if "predicted" in names:
         tables["predicted"] = feature_table(dataset, predicted_clouds or clouds, predicted_skel,
                                             masks, method, progress=progress, scans=scans,
-                                            workers=workers, pole=pole)
+                                            workers=workers, pole=pole, scheduler=scheduler)
     # the same vines in every table, so every row of the report sees the same splits
     common = [s for s in next(iter(tables.values())).scan_ids
               if all(s in t.scan_ids for t in tables.values())]

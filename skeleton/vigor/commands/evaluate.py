@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from vinedata.cli_util import add_json, add_overwrite, add_scans, add_workers, print_json
+from vinedata.cli_util import (add_json, add_overwrite, add_scans, add_scheduler, add_workers,
+                               print_json)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -31,6 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", help="folder for the figures (drop-one bars, predicted vs measured)")
     add_scans(p)
     add_workers(p)
+    add_scheduler(p)
     add_overwrite(p)
     add_json(p)
 
@@ -55,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
                          args.predicted_clouds, args.predicted_skeletons, args.folds,
                          args.test_size, args.seed, args.method, args.out, progress,
                          scans=args.scans, workers=args.workers, overwrite=args.overwrite,
-                         pole=args.pole)
+                         pole=args.pole, scheduler=args.scheduler)
     # notes go to stderr (stdout holds the table, or the one JSON document)
     for w in dict.fromkeys([*r["warnings"], *warning_lines(caught)]):
         sys.stderr.write(f"vine vigor evaluate: WARNING: {w}\n")
