@@ -1,6 +1,6 @@
 """Benchmark of `vine skeleton batch` on Dask against the process pool, measured side by side.
 
-Makes 24 `test`-preset scans and their clouds (`vine data synth`, `vine data clouds
+Makes 24 scans (`--preset`, `test` by default; `small` is the project's default size) and their clouds (`vine data synth`, `vine data clouds
 --labels truth --no-icp --pixel-step P`, P = 1 by default: full clouds, so that a scan's
 skeleton takes a good part of a second) in a temporary folder, then times, alternating,
 `repeats` times each, the whole command (process start, cluster start, merge included):
@@ -14,7 +14,7 @@ and prints the median wall seconds, the speed-ups dask-2/dask-1 and pool-1/dask-
 whether every output equals pool-1's scan by scan (`vinedata.shards.scan_differences`).
 
     .venv/bin/python benchmarks/bench_dask.py [--scans 24] [--repeats 1] [--shards N]
-        [--pixel-step P] [--json OUT]
+        [--pixel-step P] [--preset test|small] [--json OUT]
 
 The machine may be shared with other jobs: run it on a quiet machine for numbers to quote.
 """
@@ -53,6 +53,8 @@ def main() -> int:
                     help="--shards of the Dask runs (default: the command's, one per scan)")
     ap.add_argument("--pixel-step", type=int, default=1,
                     help="vine data clouds --pixel-step of the inputs (2: quarter clouds)")
+    ap.add_argument("--preset", default="test", choices=["test", "small"],
+                    help="synth preset of the scans (small: the default size, ~10x the points)")
     ap.add_argument("--json", metavar="OUT", help="also write the results as JSON")
     a = ap.parse_args()
 
@@ -66,11 +68,11 @@ def main() -> int:
             runs[k] += ["--shards", str(a.shards)]
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        t = vine("data", "synth", "s.h5", "--scans", str(a.scans), "--preset", "test",
+        t = vine("data", "synth", "s.h5", "--scans", str(a.scans), "--preset", a.preset,
                  "--workers", "2", cwd=d)
         t += vine("data", "clouds", "s.h5", "c.h5", "--labels", "truth", "--no-icp",
                   "--pixel-step", str(a.pixel_step), "--workers", "2", cwd=d)
-        print(f"inputs: {a.scans} test-preset scans and their clouds (pixel step "
+        print(f"inputs: {a.scans} {a.preset}-preset scans and their clouds (pixel step "
               f"{a.pixel_step}) made in {t:.0f} s; "
               f"{os.cpu_count()} CPUs", file=sys.stderr)
         walls: dict[str, list[float]] = {k: [] for k in runs}
@@ -87,13 +89,13 @@ def main() -> int:
                 print(f"  {name} run {i + 1}: {walls[name][-1]:.2f} s", file=sys.stderr)
     med = {k: sorted(v)[len(v) // 2] for k, v in walls.items()}
     result = {"scans": a.scans, "repeats": a.repeats, "shards": a.shards or a.scans,
-              "pixel_step": a.pixel_step,
+              "pixel_step": a.pixel_step, "preset": a.preset,
               "cpus": os.cpu_count(), "wall_s": med,
               "speedup_dask2_over_dask1": med["dask-1"] / med["dask-2"],
               "speedup_dask2_over_pool1": med["pool-1"] / med["dask-2"],
               "speedup_pool2_over_pool1": med["pool-1"] / med["pool-2"],
               "outputs_identical": same}
-    print(f"vine skeleton batch, {a.scans} test-preset scans (clouds at pixel step "
+    print(f"vine skeleton batch, {a.scans} {a.preset}-preset scans (clouds at pixel step "
           f"{a.pixel_step}), median of {a.repeats} (wall seconds, whole command):")
     for k, v in med.items():
         print(f"  {k:7s} {v:7.2f} s" + ("" if k == "pool-1" else
