@@ -12,7 +12,7 @@ speed (MB/s of decoded data), the time to read one whole image back (median over
 image, cold chunk cache), and a random read of 200 images.
 
 Images:   lzf (version 2), gzip-1, Blosc2/Zstd level 5 with byte-shuffle and level 1
-          (hdf5plugin), plain Zstd-1 (version 3 "pixels"), and the PNG bytes themselves (an opaque uint8 array per image,
+          (hdf5plugin), plain Zstd-1 and Zstd-5 (version 3 "pixels"), and the PNG bytes themselves (an opaque uint8 array per image,
           decoded with cv2.imdecode on read: what storing the release's own bytes costs).
 Disparity: float32 lzf (version 2), fixed-point int16 at 1/16 px (OpenCV's matchers' own
           output; invalid = -16, exact for their output) with lzf and with Blosc2/Zstd, and
@@ -78,7 +78,8 @@ def image_codecs():
                                                            filters=hdf5plugin.Blosc2.SHUFFLE)),
         "blosc2-zstd1": dict(**hdf5plugin.Blosc2(cname="zstd", clevel=1,
                                                   filters=hdf5plugin.Blosc2.NOFILTER)),
-        "zstd-1 (version 3 pixels)": codecs.pixel_codec(),
+        "zstd-1": codecs.pixel_codec(1),
+        "zstd-5 (version 3 pixels)": codecs.pixel_codec(),
     }
 
 
@@ -193,9 +194,12 @@ def rewrite(dataset: str, out: Path, mode: str, n_scans: int) -> None:
                 else:
                     data = obj[()]
                     kw = {}
-                    if obj.chunks is not None and np.ndim(data) >= 1 and np.size(data):
-                        kw = (dict(compression="lzf", chunks=obj.chunks) if mode == "v2"
-                              else dict(F.compressed(np.shape(data)), chunks=obj.chunks))
+                    if mode == "v2":  # version 2 compressed the per-image stacks only, lzf
+                        if np.ndim(data) >= 3 and np.size(data):
+                            kw = dict(compression="lzf", chunks=F.image_chunks(np.shape(data)))
+                    elif obj.chunks is not None and np.size(data):
+                        level = codecs.TRUTH_LEVEL if name.startswith(F.TRUTH) else codecs.ARRAY_LEVEL
+                        kw = dict(F.compressed(np.shape(data), level=level), chunks=obj.chunks)
                     o.create_dataset(dst, data=data, **kw)
                 for ak, av in obj.attrs.items():
                     o[dst].attrs[ak] = av
@@ -240,7 +244,7 @@ def full_reads(full: str, work: Path) -> dict:
         sid = sorted(f[F.SCANS])[0]
         images = [f[F.image_path(sid, p, s)][i] for p in F.PAIRS for s in F.SIDES for i in range(7)]
     out = {}
-    for name in ("version 2 (lzf)", "version 3 pixels (Zstd-1)", "version 3 png (PNG bytes)"):
+    for name in ("version 2 (lzf)", "version 3 pixels (Zstd-5)", "version 3 png (PNG bytes)"):
         path = work / "full_read.h5"
         with h5py.File(path, "w") as f:
             for i, im in enumerate(images):

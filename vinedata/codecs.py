@@ -3,7 +3,8 @@
 Chosen by `benchmarks/bench_storage.py` (numbers in docs/synth.md, "Storage"):
 
 - Every array that is not a camera image (disparity, labels, truth maps, masks,
-  probabilities, clouds): HDF5's byte shuffle, then Zstd level 1 (`hdf5plugin`). Lossless;
+  probabilities, clouds): HDF5's byte shuffle, then Zstd level 1 (`hdf5plugin`; level 5
+  for the synthetic truth, written once). Lossless;
   on a full-resolution float32 disparity stack 9.4x smaller than raw (lzf: 3.8x), written
   at ~400 MB/s and read at ~600 MB/s on this machine (lzf: 170 and 280). Blosc2 with the
   same Zstd level and shuffle is as small but slower here (330 / 420 MB/s: its
@@ -13,9 +14,9 @@ Chosen by `benchmarks/bench_storage.py` (numbers in docs/synth.md, "Storage"):
   * "png": the PNG bytes themselves, one per image, in a variable-length uint8 dataset
     (7,). `vine data convert` copies the release's files byte for byte: no decode, no
     re-encode, and the file is the size of the release's images.
-  * "pixels": decoded RGB (7, H, W, 3), one Zstd level-1 stream per image. 1.17x the
-    size of PNG at full resolution (9.7 vs 8.2 MB per image), read 4x faster (~25 vs
-    ~110 ms); what `vine data synth` writes, and what `vine data convert --images pixels`
+  * "pixels": decoded RGB (7, H, W, 3), one Zstd level-5 stream per image. 1.07x the
+    size of PNG at full resolution (8.8 vs 8.2 MB per image), read 3-4x faster (~31-36 vs
+    ~120 ms); what `vine data synth` writes, and what `vine data convert --images pixels`
     writes when training speed matters more than conversion speed.
 
 Importing this module registers the HDF5 filter (`hdf5plugin`), so every reader that
@@ -36,17 +37,26 @@ from vinedata.format import A_ENCODING, IMAGE_ENCODINGS, PIXELS, PNG  # noqa: F4
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
-def array_codec() -> dict:
-    """h5py create_dataset keywords for non-image arrays: HDF5's byte shuffle, then Zstd-1."""
-    return dict(hdf5plugin.Zstd(clevel=1), shuffle=True)
+# Zstd levels. 1 where writing speed counts (disparities and labels in a conversion, derived
+# files); TRUTH_LEVEL for the synthetic ground-truth maps, written once; PIXEL_LEVEL for
+# decoded images: at level 5 a full-resolution image is 8.8 MB (level 1: 9.7, its PNG 8.2)
+# and still reads in ~31 ms (level 1: ~21 ms), written in ~250 ms (46 ms).
+ARRAY_LEVEL = 1
+TRUTH_LEVEL = 5
+PIXEL_LEVEL = 5
 
 
-def pixel_codec() -> dict:
-    """Keywords for decoded camera images (uint8): plain Zstd level 1 over the whole image.
+def array_codec(level: int = ARRAY_LEVEL) -> dict:
+    """h5py create_dataset keywords for non-image arrays: HDF5's byte shuffle, then Zstd."""
+    return dict(hdf5plugin.Zstd(clevel=level), shuffle=True)
+
+
+def pixel_codec(level: int = PIXEL_LEVEL) -> dict:
+    """Keywords for decoded camera images (uint8): plain Zstd over the whole image.
 
     Not Blosc2: for a (1, H, W, 3) chunk its n-dimensional path reads a full-resolution
-    image in ~50 ms, where one Zstd stream takes ~25 ms (9.7 MB per image, against 8.4 MB)."""
-    return dict(hdf5plugin.Zstd(clevel=1))
+    image in ~50 ms, where one Zstd stream takes ~21-31 ms."""
+    return dict(hdf5plugin.Zstd(clevel=level))
 
 
 def png_structure(buf: bytes | np.ndarray) -> tuple[str | None, tuple[int, int, int, int, int]]:

@@ -13,7 +13,7 @@ Layout (DESIGN.md, "Dataset file"):
         images/<pair>/left  attr encoding (`vinedata.codecs`), height, width; either
                             "png": vlen uint8 (7,), each the PNG file's bytes (8-bit RGB;
                             `vine data convert` copies the release's files unchanged), or
-                            "pixels": uint8 (7,H,W,3) RGB, one image per chunk, Zstd-1
+                            "pixels": uint8 (7,H,W,3) RGB, one image per chunk, Zstd-5
                             (what `vine data synth` writes). Read through
                             `ScanReader.image`, which decodes either.
         images/<pair>/right the same
@@ -44,7 +44,7 @@ they came from) hold per scan:
     canes           the C_* arrays and attrs (`vine skeleton canes`; block at the end)
 
 Storage: every array other than the images is compressed with HDF5's byte shuffle and
-Zstd-1 (hdf5plugin, lossless; `vinedata.codecs` registers it on import; `compressed`),
+Zstd (level 1; 5 for synthetic truth) (hdf5plugin, lossless; `vinedata.codecs` registers it on import; `compressed`),
 one image per chunk for (7, H, W) stacks. Measured on 1 `full` scan
 (`benchmarks/bench_storage.py`, docs/synth.md): float32 disparity 9.4x smaller than raw
 (lzf: 3.8x), true depth 4.5x (lzf: 1.4x).
@@ -179,14 +179,14 @@ A_IMAGE_HEIGHT = "height"  # image datasets: the size of each image (PNG ones ha
 A_IMAGE_WIDTH = "width"
 
 
-def compressed(shape: tuple[int, ...], per_image: bool = True) -> dict:
-    """create_dataset keywords for an array of `shape`: CODEC, one image per chunk when
-    `per_image` (for (7, H, W, ...) stacks), else h5py's own chunking."""
+def compressed(shape: tuple[int, ...], per_image: bool = True, level: int = 1) -> dict:
+    """create_dataset keywords for an array of `shape`: shuffle + Zstd at `level`, one image
+    per chunk when `per_image` (for (7, H, W, ...) stacks), else h5py's own chunking."""
     from vinedata.codecs import array_codec  # hdf5plugin (and h5py) only when writing
 
     if not all(shape):
         return {}
-    kw = array_codec()
+    kw = array_codec(level)
     if per_image and len(shape) >= 3:
         kw["chunks"] = image_chunks(shape)
     else:

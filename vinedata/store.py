@@ -37,11 +37,12 @@ def open_h5(path: str | os.PathLike, mode: str = "r") -> h5py.File:
         raise FormatError(f"{path}: not a readable HDF5 file (truncated or corrupt?): {e}") from None
 
 
-def _write_array(group: h5py.Group, name: str, data: np.ndarray, dtype, per_image: bool) -> None:
+def _write_array(group: h5py.Group, name: str, data: np.ndarray, dtype, per_image: bool,
+                 level: int = codecs.ARRAY_LEVEL) -> None:
     data = np.ascontiguousarray(data, dtype=dtype)
     kw: dict[str, Any] = {}
     if per_image and data.ndim >= 3 and data.size:
-        kw = F.compressed(data.shape)
+        kw = F.compressed(data.shape, level=level)
     group.create_dataset(name, data=data, **kw)
 
 
@@ -107,13 +108,15 @@ def write_scan(f: h5py.File, scan: F.Scan) -> None:
         t = scan.truth
         sk = f.require_group(F.truth_path(scan.scan_id, F.SKELETON))
         for name, (dtype, _) in F.SKELETON_FIELDS.items():
-            sk.create_dataset(name, data=np.asarray(t.skeleton[name], dtype))
+            a = np.asarray(t.skeleton[name], dtype)
+            sk.create_dataset(name, data=a, **F.compressed(a.shape, per_image=False,
+                                                           level=codecs.TRUTH_LEVEL))
         for sub, maps, dtype in ((F.T_CLASSES, t.classes, np.uint8),
                                  (F.T_INSTANCES, t.instances, np.int32),
                                  (F.T_DEPTH, t.depth, np.float32)):
             grp = f.require_group(F.truth_path(scan.scan_id, sub))
             for pair, arr in maps.items():
-                _write_array(grp, pair, arr, dtype, per_image=True)
+                _write_array(grp, pair, arr, dtype, per_image=True, level=codecs.TRUTH_LEVEL)
         grp = f.require_group(F.truth_path(scan.scan_id, F.POSES))
         for pair, poses in t.poses.items():
             grp.create_dataset(pair, data=np.asarray(poses, np.float64))

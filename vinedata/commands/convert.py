@@ -77,7 +77,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--images", choices=("png", "pixels"), default="png",
                    help="png (default): store each camera PNG's own bytes, checked but not "
                         "decoded (fast conversion, the release's size); pixels: decode to RGB "
-                        "with Blosc2 (2.5x faster image reads, e.g. for training)")
+                        "with Zstd (3x faster image reads, e.g. for training)")
     add_scans(p)
     add_workers(p)
     add_scheduler(p)
