@@ -290,3 +290,12 @@ def test_masks_of_another_dataset_are_refused_by_scores_and_clouds(files, tmp_pa
     r = vine("clouds", other, tmp_path / "c.h5", "--masks", files["masks"])
     assert r.returncode == 2
     assert "masks were predicted for a different dataset" in r.stderr
+
+
+def test_a_closed_stdout_stops_quietly(files):
+    """`vine data info F | head -1`: the reader goes away; no error line, exit 141."""
+    p = subprocess.Popen([sys.executable, "-m", "vine", "data", "info", str(files["dataset"])],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()  # before the command writes anything: its first write gets EPIPE
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) == 141 and err == "", err

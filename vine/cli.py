@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
 import sys
@@ -73,6 +74,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write(f"vine {group}: interrupted\n")
         return 130
+    except BrokenPipeError:
+        # the reader of stdout went away (`vine data info F | head`): stop quietly, as
+        # Unix tools do, and keep Python from failing again on flushing stdout at exit
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except OSError as e:
         if os.environ.get("VINE_DEBUG"):
             raise
