@@ -321,7 +321,7 @@ def test_synthetic_sgbm_and_overlap_filter(synth_h5):
 
 
 def test_bad_stereo_inputs_name_scan_pair_and_position(tiny_h5, tmp_path, capsys):
-    """A pair of different sizes, a version-1 file: one line each, nothing written."""
+    """A pair of different sizes: one line, nothing written."""
     import shutil
 
     import h5py
@@ -340,14 +340,4 @@ def test_bad_stereo_inputs_name_scan_pair_and_position(tiny_h5, tmp_path, capsys
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert "scan scan000 image side/0: left image is 40x32, right 36x32" in err
-    assert not out.exists()
-    old = tmp_path / "old.h5"
-    shutil.copy(tiny_h5, old)
-    with h5py.File(old, "a") as f:
-        f.attrs[F.A_VERSION] = 1
-    assert main(["data", "check", str(old)]) != 0
-    err = capsys.readouterr()
-    assert "stored the TRUE disparity" in err.out + err.err
-    assert main(["data", "clouds", str(old), str(out)]) == 2
-    assert f"format version 1, this code reads version {F.VERSION}" in capsys.readouterr().err
-    assert not out.exists()
+    assert not out.exists()  # older format versions: tests/test_format.py

@@ -377,15 +377,22 @@ def test_check_reports_a_damaged_png_image(tmp_path):
         VineFile(path).scan("scan000").image("down", "left", 3)
 
 
-def test_version_2_file_is_explained(tmp_path, tiny_h5, capsys):
+@pytest.mark.parametrize("version,says", [
+    (1, "stored the TRUE disparity"),
+    (2, "version 2 files store images decoded and every array with lzf")])
+def test_older_format_versions_are_explained(tmp_path, tiny_h5, capsys, version, says):
     from vine.cli import main
 
-    old = tmp_path / "v2.h5"
+    old = tmp_path / f"v{version}.h5"
     shutil.copy(tiny_h5, old)
     with h5py.File(old, "a") as f:
-        f.attrs[F.A_VERSION] = 2
+        f.attrs[F.A_VERSION] = version
     assert main(["data", "check", str(old)]) != 0
     err = capsys.readouterr()
-    assert "version 2 files store images decoded and every array with lzf" in err.out + err.err
-    with pytest.raises(FormatError, match="format version 2, this code reads version 3"):
+    assert says in err.out + err.err
+    out = tmp_path / "c.h5"
+    assert main(["data", "clouds", str(old), str(out)]) == 2
+    assert f"format version {version}, this code reads version {F.VERSION}" in capsys.readouterr().err
+    assert not out.exists()
+    with pytest.raises(FormatError, match=f"format version {version}, this code reads version 3"):
         VineFile(old)
