@@ -11,6 +11,7 @@ Chosen by `benchmarks/bench_storage.py` (numbers in docs/synth.md, "Storage"):
   n-dimensional path), and with more than one thread it writes the same data as different
   bytes, which would break byte-identical resumes and merges.
 - Camera images, in one of two encodings (attribute `encoding` of each image dataset):
+  (the encoding names are `vinedata.format`'s PNG and PIXELS)
   * "png": the PNG bytes themselves, one per image, in a variable-length uint8 dataset
     (7,). `vine data convert` copies the release's files byte for byte: no decode, no
     re-encode, and the file is the size of the release's images.
@@ -31,8 +32,6 @@ import zlib
 
 import hdf5plugin  # registers Zstd (and the other plugin filters) with HDF5
 import numpy as np
-
-from vinedata.format import A_ENCODING, IMAGE_ENCODINGS, PIXELS, PNG  # noqa: F401 (re-exported)
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -107,13 +106,6 @@ def is_rgb8(depth: int, colour: int, interlace: int) -> bool:
     return depth == 8 and colour == 2 and interlace == 0
 
 
-def png_size(buf: bytes | np.ndarray) -> tuple[int, int]:
-    """(height, width) from a PNG's IHDR."""
-    b = bytes(np.frombuffer(buf, np.uint8)[16:24]) if not isinstance(buf, bytes) else buf[16:24]
-    w, h = struct.unpack(">II", b)
-    return h, w
-
-
 def encode_png(rgb: np.ndarray, level: int = 1) -> np.ndarray:
     """PNG bytes (uint8 array) of an RGB image, as OpenCV writes them (BGR on disk order)."""
     import cv2
@@ -150,10 +142,6 @@ class PngStack:
     def __len__(self) -> int:
         return len(self.buffers)
 
-    def decode(self) -> np.ndarray:
-        return np.stack([decode_png(b) for b in self.buffers])
 
-
-__all__ = ["A_ENCODING", "IMAGE_ENCODINGS", "PIXELS", "PNG", "PngStack", "array_codec",
-           "decode_png", "encode_png", "is_rgb8", "pixel_codec", "png_problem", "png_size",
-           "png_structure"]
+__all__ = ["PngStack", "array_codec", "decode_png", "encode_png", "is_rgb8", "pixel_codec",
+           "png_problem", "png_structure"]

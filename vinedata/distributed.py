@@ -128,15 +128,10 @@ def shard_done(task: ShardTask) -> bool:
                                                    tuple(sorted(task.scans)))
 
 
-def _run_task(fn: Callable[[ShardTask], Any], task: ShardTask) -> tuple[str, str | None]:
-    """What a Dask worker runs for one shard."""
-    if shard_done(task):
-        return "ok", None  # a retry of a try that had published its file before dying
-    try:
+def _run_task(fn: Callable[[ShardTask], Any], task: ShardTask) -> None:
+    """What a Dask worker runs for one shard (through `map_dask`)."""
+    if not shard_done(task):  # done: a retry of a try that published its file, then died
         fn(task)
-    except VineError as e:
-        return "error", str(e)
-    return "ok", None
 
 
 @contextlib.contextmanager
@@ -249,43 +244,21 @@ def run_sharded(fn: Callable[[ShardTask], Any], scans: Sequence[str], out: str |
 def _run_tasks(fn: Callable[[ShardTask], Any], tasks: list[ShardTask], scheduler: str,
                workers: int, retries: int, progress: bool, desc: str) -> list[int]:
     """Submit the tasks whose shard is not done yet and wait for all; the resumed indices."""
+    from functools import partial
+
     from vinedata.progress import progress as bar
 
     resumed = [t.index for t in tasks if shard_done(t)]
     todo = [t for t in tasks if t.index not in set(resumed)]
     if not todo:
         return resumed
-    with connect(scheduler, workers) as client, \
-            bar(total=len(tasks), initial=len(resumed), desc=desc, unit="shard",
-                disable=not progress) as it:
-        from concurrent.futures import CancelledError
-
-        from dask.distributed import as_completed
-        from distributed.comm.core import CommClosedError
-        from distributed.scheduler import KilledWorker
-
-        run = uuid.uuid4().hex[:8]
-        futures = {client.submit(_run_task, fn, t, retries=retries, pure=False,
-                                 key=f"vine-{run}-{shard_name(t.index, t.count)[:-3]}"): t
-                   for t in todo}
-        resume = (f"the finished shards are kept in {Path(todo[0].path).parent}: run the same "
-                  "command again to resume")
-        try:
-            for fut in as_completed(futures):
-                try:
-                    status, message = fut.result()
-                except KilledWorker:
-                    raise VineError(f"{futures[fut].path}: every worker that ran this shard "
-                                    f"died (out of memory?); {resume}") from None
-                except (CancelledError, CommClosedError):
-                    raise VineError(f"--scheduler {scheduler}: lost the connection to the Dask "
-                                    f"scheduler; {resume}") from None
-                if status == "error":
-                    raise VineError(message)
-                it.update()
-        finally:
-            with contextlib.suppress(Exception):  # a scheduler gone takes no cancel
-                client.cancel(list(futures))
+    resume = (f"the finished shards are kept in {Path(todo[0].path).parent}: run the same "
+              "command again to resume")
+    with bar(total=len(tasks), initial=len(resumed), desc=desc, unit="shard",
+             disable=not progress) as it:
+        for _ in map_dask(partial(_run_task, fn), todo, scheduler, workers, retries,
+                          name="shard", describe=lambda t: t.path, resume=resume):
+            it.update()
     return resumed
 
 
@@ -300,13 +273,15 @@ def _call(fn: Callable[[Any], Any], job: Any) -> tuple[str, Any]:
 
 def map_dask(fn: Callable[[Any], Any], jobs: Sequence[Any], scheduler: str, workers: int = 1,
              retries: int = RETRIES, name: str = "job",
-             describe: Callable[[Any], str] = str, ordered: bool = False) -> Iterator[Any]:
+             describe: Callable[[Any], str] = str, ordered: bool = False,
+             resume: str = "run the same command again to resume") -> Iterator[Any]:
     """`fn(job)` for each job as one Dask task each, yielded in the order they finish (in
     the jobs' order with `ordered`, as `vinedata.parallel.map_jobs` yields).
 
     For per-scan work whose tasks write files of their own atomically (the conversion's
     staging files): a worker that dies is replaced and its task rerun by the scheduler, a
-    task that raises is retried `retries` times, a VineError stops the run with its line.
+    task that raises is retried `retries` times, a VineError stops the run with its line;
+    `resume` ends the line of a run that stops for a dead worker or a lost scheduler.
     `fn` and the jobs must be picklable and name their files by absolute paths.
     """
     if not jobs:
@@ -327,11 +302,10 @@ def map_dask(fn: Callable[[Any], Any], jobs: Sequence[Any], scheduler: str, work
                     status, value = fut.result()
                 except KilledWorker:
                     raise VineError(f"{describe(futures[fut])}: every worker that ran this "
-                                    f"{name} died (out of memory?); run the same command again "
-                                    "to resume") from None
+                                    f"{name} died (out of memory?); {resume}") from None
                 except (CancelledError, CommClosedError):
                     raise VineError(f"--scheduler {scheduler}: lost the connection to the Dask "
-                                    "scheduler; run the same command again to resume") from None
+                                    f"scheduler; {resume}") from None
                 if status == "error":
                     raise VineError(value)
                 yield value

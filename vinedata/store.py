@@ -64,6 +64,13 @@ def write_images(group: h5py.Group, name: str, images: "np.ndarray | codecs.PngS
     ds.attrs[F.A_IMAGE_WIDTH] = int(images.shape[2])
 
 
+def image_encoding_of(ds: h5py.Dataset) -> str:
+    """An image dataset's encoding (F.PNG or F.PIXELS); a dataset without the attribute
+    holds pixels."""
+    enc = ds.attrs.get(F.A_ENCODING, F.PIXELS)
+    return enc.decode() if isinstance(enc, bytes) else str(enc)
+
+
 def write_root_attrs(f: h5py.File, *, source: str, params: dict, created_by: str = "",
                      extra: dict | None = None) -> None:
     f.attrs[F.A_FORMAT] = F.FORMAT
@@ -331,7 +338,7 @@ class ScanReader:
         """RGB uint8 (H, W, 3) at `pos`, or the (7, H, W, 3) stack; decoded from PNG bytes
         when the file stores those."""
         ds = self._get(F.image_path(self.scan_id, pair, side))
-        if ds.attrs.get(F.A_ENCODING, F.PIXELS) != F.PNG:
+        if image_encoding_of(ds) != F.PNG:
             return _sel(ds, pos)
         where = f"{self.vf.path}: {F.image_path(self.scan_id, pair, side)}"
         if pos is None:
@@ -349,12 +356,12 @@ class ScanReader:
         """The image at `pos` as PNG bytes: the stored ones for encoding png (what the
         release delivered, byte for byte), else encoded now."""
         ds = self._get(F.image_path(self.scan_id, pair, side))
-        if ds.attrs.get(F.A_ENCODING, F.PIXELS) == F.PNG:
+        if image_encoding_of(ds) == F.PNG:
             return np.asarray(ds[pos], np.uint8)
         return codecs.encode_png(ds[pos])
 
     def image_encoding(self, pair: str) -> str:
-        return str(self._get(F.image_path(self.scan_id, pair, "left")).attrs.get(F.A_ENCODING, F.PIXELS))
+        return image_encoding_of(self._get(F.image_path(self.scan_id, pair, "left")))
 
     def image_shape(self, pair: str) -> tuple[int, int]:
         ds = self._get(F.image_path(self.scan_id, pair, "left"))

@@ -19,7 +19,7 @@ import numpy as np
 from vinedata import codecs
 from vinedata import format as F
 from vinedata.errors import VineError
-from vinedata.store import open_h5
+from vinedata.store import image_encoding_of, open_h5
 from vinedata.validate_parts import array as _array
 from vinedata.validate_parts import check_graph as _check_graph
 from vinedata.validate_parts import check_pose_stack as _check_pose_stack
@@ -121,8 +121,7 @@ def _check_scan(f: h5py.File, sid: str, synthetic: bool, problems: list[str]) ->
 def _image_stack_shape(ds: h5py.Dataset, ip: str, problems: list[str]) -> tuple | None:
     """The decoded (7, H, W, 3) shape of one camera's images, each image checked as stored
     (a PNG's chunks and CRCs, or the pixel chunk read back); None when unusable."""
-    enc = ds.attrs.get(F.A_ENCODING, F.PIXELS)
-    enc = enc.decode() if isinstance(enc, bytes) else str(enc)
+    enc = image_encoding_of(ds)
     if enc not in F.IMAGE_ENCODINGS:
         problems.append(f"{ip}: attribute {F.A_ENCODING}={enc!r}, expected one of "
                         f"{list(F.IMAGE_ENCODINGS)}")

@@ -228,12 +228,8 @@ def feature_table(dataset: str | os.PathLike, clouds: str | os.PathLike,
         lacking = [s for s in ids if s not in masked]
         if lacking:
             raise VineError(f"{masks}: no masks for scan {lacking[0]!r}")
-    if scheduler:  # a worker elsewhere finds only absolute paths
-        def path(p):
-            return None if p is None else str(Path(p).absolute())
-    else:
-        def path(p):
-            return None if p is None else str(p)
+    def path(p):  # a Dask worker elsewhere finds only absolute paths
+        return None if p is None else str(Path(p).absolute() if scheduler else p)
     jobs = [(path(dataset_path), path(clouds), sid, path(skeletons), path(masks), method,
              skeleton_params, pole) for sid in ids]
     if scheduler:
