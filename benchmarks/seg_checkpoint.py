@@ -10,6 +10,9 @@
    one warm-up, for the checkpoint and, side by side in the same run, for a reference
    (`--reference`, e.g. the previous shipped file). Target: <= 100 ms per `small` image.
 
+A checkpoint with int8 observers (`vine train quantize`) predicts int8 on the CPU by
+default; then its float32 predictions are scored and timed beside, same weights, same run.
+
     .venv/bin/python benchmarks/seg_checkpoint.py [--ckpt unet-synth] [--data HELD_OUT.h5 |
         --scans 6 --seed 777 --preset small] [--reference OLD.ckpt] [--threads 2]
         [--figure f1.png] [--overlay overlay.png] [--json]
@@ -40,26 +43,32 @@ def held_out(work: Path, scans: int, seed: int, preset: str) -> str:
     return str(path)
 
 
-def forward_ms(ckpt: str, data: str, repeat: int, threads: int) -> float:
+def forward_ms(variants: dict[str, tuple[str, bool]], data: str, repeat: int,
+               threads: int) -> dict[str, float]:
     """Median milliseconds of `predict_step` (forward pass and class ids) over `repeat`
-    full-size images."""
+    full-size images for each variant {label: (checkpoint, int8)}, the variants taking turns
+    on every image so that load from other jobs falls on all of them alike."""
     import torch
 
     from training.predict import load_model
     from vinedata.torch_data import ScanImages
 
     torch.set_num_threads(threads)
-    model = load_model(ckpt)
+    models = {}
+    for label, (ckpt, int8) in variants.items():
+        models[label] = load_model(ckpt, int8)
+        models[label].use_int8()
     ds = ScanImages(data)
-    times = []
+    times = {label: [] for label in models}
     with torch.inference_mode():
         for i in range(repeat + 1):
             x = ds[i % len(ds)]["image"][None]
-            t = time.perf_counter()
-            model.predict_step({"image": x, "ref": ["x"]}, 0)
-            if i:  # the first is the warm-up
-                times.append((time.perf_counter() - t) * 1000)
-    return statistics.median(times)
+            for label, model in models.items():
+                t = time.perf_counter()
+                model.predict_step({"image": x, "ref": ["x"]}, 0)
+                if i:  # the first is the warm-up
+                    times[label].append((time.perf_counter() - t) * 1000)
+    return {label: statistics.median(v) for label, v in times.items()}
 
 
 def plot(scores: dict, path: Path, title: str) -> None:
@@ -123,9 +132,10 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
 
-    from training.predict import predict_file
+    from training.predict import load_model, predict_file
     from vinedata.scores import mask_scores
 
+    quantized = bool(load_model(a.ckpt).int8_observers)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(a.work or tmp)
         work.mkdir(parents=True, exist_ok=True)
@@ -135,33 +145,51 @@ def main() -> int:
         predict_file(a.ckpt, data, masks, overwrite=True, progress=not a.json)
         predict_s = time.perf_counter() - t
         scores = mask_scores(data, masks)
-        ms = forward_ms(a.ckpt, data, a.repeat, a.threads)
-        ref_ms = forward_ms(a.reference, data, a.repeat, a.threads) if a.reference else None
+        variants = {"default": (a.ckpt, True)}
+        float_scores = None
+        if quantized:  # the same weights in float32, scored and timed beside the int8 default
+            float_masks = work / "heldout-masks-float32.h5"
+            predict_file(a.ckpt, data, float_masks, overwrite=True, progress=not a.json,
+                         int8=False)
+            float_scores = mask_scores(data, float_masks)
+            variants["float32"] = (a.ckpt, False)
+        if a.reference:
+            variants["reference"] = (a.reference, True)
+        times = forward_ms(variants, data, a.repeat, a.threads)
         if a.figure:
-            plot(scores, Path(a.figure), f"{Path(a.ckpt).name} on {Path(data).name}")
+            plot(scores, Path(a.figure), f"{Path(a.ckpt).name}{' (int8)' if quantized else ''}"
+                                         f" on {Path(data).name}")
         if a.overlay:
             overlay(data, str(masks), Path(a.overlay))
+    ms = times["default"]
     met = {name: bool(scores[name]["f1"] >= target) for name, target in TARGETS.items()}
-    out = {"ckpt": a.ckpt, "data": data, "scores": scores, "targets": TARGETS, "met": met,
-           "forward_ms": ms, "reference_ms": ref_ms, "threads": a.threads,
+    out = {"ckpt": a.ckpt, "data": data, "int8": quantized, "scores": scores,
+           "float32_scores": float_scores, "targets": TARGETS, "met": met,
+           "forward_ms": ms, "float32_ms": times.get("float32"),
+           "reference_ms": times.get("reference"), "threads": a.threads,
            "predict_seconds": predict_s, "speed_met": ms <= 100}
     if a.json:
         print(json.dumps(out, indent=1, default=float))
         return 0
-    print(f"{a.ckpt} on {data} (held out), our pixel count against the true class maps:")
-    print("| class | precision | recall | F1 | target |")
-    print("| --- | --- | --- | --- | --- |")
+    f = lambda x: "—" if x is None or np.isnan(x) else f"{x:.3f}"  # noqa: E731
+    print(f"{a.ckpt}{' (int8 prediction, the default)' if quantized else ''} on {data} "
+          f"(held out), our pixel count against the true class maps:")
+    print("| class | precision | recall | F1 | target |"
+          + (" F1 float32 |" if quantized else ""))
+    print("| --- | --- | --- | --- | --- |" + (" --- |" if quantized else ""))
     for c, v in scores.items():
         tgt = TARGETS.get(c)
-        f = lambda x: "—" if x is None or np.isnan(x) else f"{x:.3f}"  # noqa: E731
-        print(f"| {c} | {f(v.get('precision'))} | {f(v.get('recall'))} | {f(v['f1'])} | "
-              f"{'' if tgt is None else ('>= %.2f ' % tgt) + ('met' if met[c] else 'MISSED')} |")
+        row = (f"| {c} | {f(v.get('precision'))} | {f(v.get('recall'))} | {f(v['f1'])} | "
+               f"{'' if tgt is None else ('>= %.2f ' % tgt) + ('met' if met[c] else 'MISSED')} |")
+        if quantized:
+            row += f" {f(float_scores[c]['f1'])} |"
+        print(row)
     line = f"forward + class ids: {ms:.1f} ms per full-size image ({a.threads} threads)"
-    if ref_ms is not None:
-        line += f"; reference {ref_ms:.1f} ms (ratio {ms / ref_ms:.2f})"
+    for label in ("float32", "reference"):
+        if label in times:
+            line += f"; {label} {times[label]:.1f} ms (ratio {ms / times[label]:.2f})"
     print(line + f"; target <= 100 ms {'met' if ms <= 100 else 'MISSED'}")
     return 0
-
 
 if __name__ == "__main__":
     raise SystemExit(main())

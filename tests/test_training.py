@@ -590,7 +590,7 @@ def test_exported_float16_checkpoint_predicts_like_the_original(tiny4, fitted, t
 
 # -- shipped checkpoint and configs, the command layer ----------------------------------------
 
-SHIPPED_SHA256 = "efba735033d26b49fe1a942b66b840199357441ad18cc8194b395fe12f7637b3"
+SHIPPED_SHA256 = "585407c8627c70ca63d8eff8b176e48884005ef385c02cf6d3900d3342ed5937"
 
 
 def test_shipped_checkpoint_and_configs_are_found_by_name_inside_the_package(tmp_path, monkeypatch):

@@ -1,5 +1,5 @@
 """`vine train ...`: segmentation commands (fit | validate | test | predict through
-LightningCLI, and compare)."""
+LightningCLI, quantize and compare)."""
 
 from __future__ import annotations
 
@@ -16,6 +16,8 @@ COMMANDS = {
     "test": (LIGHTNING, "test-split metrics of a checkpoint (--ckpt_path)"),
     "predict": (LIGHTNING, "masks file from a checkpoint (--ckpt_path CKPT --data.path FILE.h5 "
                            "--out MASKS.h5)"),
+    "quantize": ("training.commands.quantize",
+                 "int8 observers for a checkpoint's CPU prediction, calibrated on a dataset"),
     "compare": ("training.commands.compare",
                 "train every model x augmentation preset; table and grouped bar figure"),
 }

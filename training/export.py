@@ -19,7 +19,7 @@ from vinedata.atomic import atomic_path
 from vinedata.errors import VineError
 
 KEEP = ("epoch", "global_step", "pytorch-lightning_version", "hyper_parameters",
-        "hparams_name", "VineDataModule")
+        "hparams_name", "VineDataModule", "int8_observers")
 
 
 def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike, half: bool = True,

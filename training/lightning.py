@@ -56,6 +56,10 @@ class VineCLI(base_cli()):
                                 help="also store float16 class probabilities")
             parser.add_argument("--overwrite", action=ActionYesNo, nargs="?", default=False,
                                 help="replace an existing masks file")
+            parser.add_argument("--int8", action=ActionYesNo, nargs="?", default=True,
+                                help="predict with the int8 network on the CPU when the "
+                                     "checkpoint is quantized (vine train quantize); "
+                                     "--int8 false: float32")
         return parser
 
     def parse_arguments(self, parser, args) -> None:
@@ -74,6 +78,7 @@ class VineCLI(base_cli()):
                                             dilate_px=cfg["dilate"],
                                             probabilities=cfg["probabilities"],
                                             overwrite=cfg["overwrite"],
+                                            int8=cfg["int8"],
                                             params={"ckpt": cfg.get("ckpt_path"),
                                                     "arch": self.model.hparams.arch})
         self.trainer.callbacks.append(self.masks_writer)

@@ -119,6 +119,10 @@ class SegModule(L.LightningModule):
         init_weights: start from the network weights of this checkpoint (a path or a shipped
             name such as "unet-synth"; same architecture and classes) instead of random
             ones: fine-tuning our own model, never a download.
+
+    Prediction on the CPU runs an int8 copy of the network when the checkpoint carries int8
+    observers (`vine train quantize`, training.quantize) and the `int8` attribute is true
+    (the default; `vine train predict --int8 false`, `load_model(..., int8=False)`).
     """
 
     def __init__(self, arch: str = "unet", num_classes: int = len(F.CLASSES),
@@ -163,6 +167,12 @@ class SegModule(L.LightningModule):
                                     for s in STAGES})
         self.return_probabilities = False
         self.last_scores: dict[str, dict] = {}
+        # int8 prediction (training.quantize): the observers come with a quantized
+        # checkpoint; the int8 network is built on the first prediction on the CPU and kept
+        # out of the state dict (a plain attribute, not a submodule)
+        self.int8 = True
+        self.int8_observers: dict | None = None
+        self.__dict__["_int8_net"] = None
 
     def _load_initial(self, name: str) -> None:
         from training.shipped import resolve_checkpoint
@@ -178,16 +188,63 @@ class SegModule(L.LightningModule):
                              f"unexpected tensors)")
 
     # -- the network --------------------------------------------------------------------------
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        """Logits (B, C, H, W) of uint8 (0..255) or float (0..1) images (B, 3, H, W), any size."""
+    def network_input(self, image: torch.Tensor) -> torch.Tensor:
+        """What the network sees of uint8 (0..255) or float (0..1) images (B, 3, H, W):
+        normalised, padded to a multiple of the stride, channels-last."""
         x = image.float() / 255.0 if image.dtype == torch.uint8 else image
         x = (x - MEAN) / STD
         h, w = x.shape[-2:]
         ph, pw = (-h) % self.stride, (-w) % self.stride
         if ph or pw:  # every architecture downsamples by `stride`; pad, then crop the logits
             x = Fn.pad(x, (0, pw, 0, ph), mode="replicate")
-        out = self.net(x.contiguous(memory_format=torch.channels_last))
+        return x.contiguous(memory_format=torch.channels_last)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """Logits (B, C, H, W) of uint8 (0..255) or float (0..1) images (B, 3, H, W), any
+        size; by the int8 network once `use_int8()` has built it and the module is in eval
+        mode."""
+        h, w = image.shape[-2:]
+        net = self._int8_net if self._int8_net is not None and not self.training else self.net
+        out = net(self.network_input(image))
         return out[..., :h, :w].contiguous()
+
+    # -- int8 prediction (training.quantize) ------------------------------------------------
+    def use_int8(self) -> bool:
+        """Build the int8 network if this checkpoint is quantized, `int8` is on and the module
+        is on the CPU with int8 kernels; whether prediction now runs int8 (after `int8` is
+        set false, it does not)."""
+        from training import quantize
+
+        if not self.int8:
+            self.__dict__["_int8_net"] = None
+        elif self._int8_net is None and self.int8_observers \
+                and self.device.type == "cpu" and quantize.available():
+            example = torch.zeros(1, 3, self.stride, self.stride).contiguous(
+                memory_format=torch.channels_last)
+            self.__dict__["_int8_net"] = quantize.int8_network(self.net, self.int8_observers,
+                                                               example)
+        return self._int8_net is not None
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        from training.quantize import OBSERVERS_KEY
+
+        if self.int8_observers:
+            checkpoint[OBSERVERS_KEY] = self.int8_observers
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        from training.quantize import OBSERVERS_KEY
+
+        self.int8_observers = checkpoint.get(OBSERVERS_KEY)
+        self.__dict__["_int8_net"] = None
+
+    def on_predict_start(self) -> None:
+        self.use_int8()
+
+    def on_fit_start(self) -> None:
+        # training changes the weights the observers were calibrated on: a checkpoint of
+        # this fit is float until it is quantized again
+        self.int8_observers = None
+        self.__dict__["_int8_net"] = None
 
     def setup(self, stage: str) -> None:
         if stage == "fit" and self.hparams.class_weights == AUTO_WEIGHTS:

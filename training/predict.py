@@ -27,8 +27,10 @@ class MasksFileWriter(BasePredictionWriter):
     """Collect predict_step outputs per (scan, pair) and write them through MasksWriter."""
 
     def __init__(self, out: str | os.PathLike, dataset: str | os.PathLike, dilate_px: float = 0,
-                 probabilities: bool = False, overwrite: bool = False, params: dict | None = None):
+                 probabilities: bool = False, overwrite: bool = False, params: dict | None = None,
+                 int8: bool = True):
         super().__init__(write_interval="batch")
+        self.int8 = int8
         if dilate_px < 0:
             raise VineError(f"--dilate must be >= 0 pixels, got {dilate_px}")
         self.out, self.dataset = Path(out), Path(dataset)
@@ -44,6 +46,9 @@ class MasksFileWriter(BasePredictionWriter):
             raise VineError("vine train predict writes one file: run it on one device "
                             "(--trainer.devices 1)")
         pl_module.return_probabilities = self.probabilities
+        # recorded in the masks file: whether these masks came from the int8 network
+        pl_module.int8 = pl_module.int8 and self.int8
+        self.params["int8"] = bool(pl_module.use_int8())
         self._w = MasksWriter(self.out, self.dataset, self.params, overwrite=self.overwrite)
         self._w.__enter__()
 
@@ -92,9 +97,11 @@ class MasksFileWriter(BasePredictionWriter):
 
 def predict_file(ckpt_path: str | os.PathLike, dataset: str | os.PathLike, out: str | os.PathLike,
                  dilate_px: float = 0, probabilities: bool = False, overwrite: bool = False,
-                 scans: list[str] | None = None, progress: bool = True) -> Path:
+                 scans: list[str] | None = None, progress: bool = True,
+                 int8: bool = True) -> Path:
     """Masks for every image of `dataset` from a checkpoint (the library form of
-    `vine train predict`, used by `vine demo`)."""
+    `vine train predict`, used by `vine demo`); `int8=False` predicts in float32 even from a
+    quantized checkpoint."""
     import lightning as L
 
     from training.data import VineDataModule
@@ -103,7 +110,7 @@ def predict_file(ckpt_path: str | os.PathLike, dataset: str | os.PathLike, out: 
     ckpt_path = resolve_checkpoint(ckpt_path)
     if not Path(ckpt_path).is_file():
         raise VineError(f"{ckpt_path}: no such checkpoint")
-    model = load_model(ckpt_path)
+    model = load_model(ckpt_path, int8)
     dm = VineDataModule(str(dataset), predict_scans=scans)
     writer = MasksFileWriter(out, dataset, dilate_px, probabilities, overwrite,
                              params={"ckpt": str(ckpt_path), "arch": model.hparams.arch})
@@ -113,15 +120,20 @@ def predict_file(ckpt_path: str | os.PathLike, dataset: str | os.PathLike, out: 
     return Path(out)
 
 
-def load_model(ckpt_path: str | os.PathLike):
-    """A SegModule from a checkpoint (a file, or a shipped one by name), in eval mode, on the CPU."""
+def load_model(ckpt_path: str | os.PathLike, int8: bool = True):
+    """A SegModule from a checkpoint (a file, or a shipped one by name), in eval mode, on the
+    CPU; with `int8` (and int8 observers in the checkpoint) it predicts int8 once
+    `use_int8()` or a Trainer's predict has built its int8 network."""
     from training.module import SegModule
     from training.shipped import resolve_checkpoint
 
-    ckpt_path = resolve_checkpoint(ckpt_path)
+    from vinedata.lightning_cli import check_checkpoint
 
+    ckpt_path = resolve_checkpoint(ckpt_path)
+    check_checkpoint(ckpt_path)  # one line for a missing, corrupt or foreign file
     try:
         model = SegModule.load_from_checkpoint(str(ckpt_path), map_location="cpu")
     except (RuntimeError, KeyError, EOFError, OSError) as e:
         raise VineError(f"{ckpt_path}: not a readable segmentation checkpoint: {e}") from None
+    model.int8 = bool(int8)
     return model.float().eval()
