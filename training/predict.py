@@ -108,8 +108,6 @@ def predict_file(ckpt_path: str | os.PathLike, dataset: str | os.PathLike, out: 
     from training.shipped import resolve_checkpoint
 
     ckpt_path = resolve_checkpoint(ckpt_path)
-    if not Path(ckpt_path).is_file():
-        raise VineError(f"{ckpt_path}: no such checkpoint")
     model = load_model(ckpt_path, int8)
     dm = VineDataModule(str(dataset), predict_scans=scans)
     writer = MasksFileWriter(out, dataset, dilate_px, probabilities, overwrite,
