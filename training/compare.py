@@ -166,21 +166,33 @@ def plot(rows: list[dict], path: Path, title: str = "") -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from matplotlib.colors import to_rgb
+
     cols = f1_columns()
     summary = summarise(rows)
     x = np.arange(len(cols))
     width = 0.8 / max(1, len(summary))
-    fig, ax = plt.subplots(figsize=(max(6, 1.3 * len(cols)), 3.6))
+    # one hue per model, lighter for each further augmentation preset of that model, so
+    # that a dozen bars stay tellable apart (the default cycle repeats after ten)
+    models = list(dict.fromkeys(s["model"] for s in summary))
+    augments = list(dict.fromkeys(s["augment"] for s in summary))
+    hue = {m: np.array(to_rgb(f"C{i % 10}")) for i, m in enumerate(models)}
+    fig, ax = plt.subplots(figsize=(max(6, 1.3 * len(cols)), 3.6 + 0.22 * len(summary) / 3))
     for i, s in enumerate(summary):
         vals = np.nan_to_num([s[c] for c in cols])
         err = np.nan_to_num([s[c + "_sd"] for c in cols])
+        light = 0.55 * augments.index(s["augment"]) / max(1, len(augments) - 1)
+        colour = hue[s["model"]] + (1 - hue[s["model"]]) * light
         ax.bar(x - 0.4 + width * (i + 0.5), vals, width, yerr=err, capsize=2,
+               color=colour, edgecolor="0.3", linewidth=0.3,
                label=f"{s['model']} ({s['augment']}, {len(s['seeds'])} seeds)")
     ax.set_xticks(x, [c.removeprefix("f1_") for c in cols])
     ax.set_ylim(0, 1)
     ax.set_ylabel("test F1 (mean ± sd)")
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, loc="upper right")
+    # below the axes: inside, the legend of a full study hides the post and macro bars
+    ax.legend(fontsize=7, ncol=min(3, len(summary)), loc="upper center",
+              bbox_to_anchor=(0.5, -0.1), frameon=False)
     if title:
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
