@@ -118,3 +118,52 @@ def test_post_cylinder_selects_the_post_not_the_trunk_beside_it():
     hit = post_cylinder(pts, rec)
     assert hit[:3000].mean() > 0.99 and hit[3000:].mean() < 0.05
     assert not post_cylinder(pts, {F.A_POLE_DISTANCE: float("nan")}).any()
+
+
+def _post_with_old_wood_labelled_post(rng):
+    """A post (z 0.2-1.8) with the trunk beside it and the cordon along the wire also
+    labelled post, as the shipped UNet does at `full`, and a neighbour's post."""
+    post = _post(0.0, 0.055, 3000, rng)
+    trunk = _post(0.13, 0.03, 2000, rng)
+    trunk = trunk[trunk[:, 2] < 1.55]  # the trunk ends at the cordon wire
+    wire = np.c_[rng.uniform(-0.9, 0.9, 3000), rng.normal(-0.03, 0.01, 3000),
+                 rng.normal(1.55, 0.01, 3000)]
+    neighbour = _post(2.4, 0.055, 2000, rng)
+    return post, trunk, wire, neighbour
+
+
+def test_post_column_keeps_the_post_under_its_own_top_not_the_trunk_or_wire():
+    from vinedata.clouds.pole import post_column
+
+    rng = np.random.default_rng(7)
+    post, trunk, wire, _ = _post_with_old_wood_labelled_post(rng)
+    pts = np.concatenate([post, trunk, wire])
+    keep = post_column(pts, np.zeros(3), np.array([1.0, 0.0, 0.0]))
+    is_post = np.r_[np.ones(len(post), bool), np.zeros(len(trunk) + len(wire), bool)]
+    # every post point kept; of the rest only the wire's few points in front of the post
+    assert keep[is_post].all()
+    assert (keep & ~is_post).sum() < 0.05 * (~is_post).sum()
+    assert np.abs(pts[keep, 0]).max() < 0.07
+
+    rec = pole_distance(pts, np.full(len(pts), F.POST, np.uint8), {"side": _rail(0.95)},
+                        {"side": 0.1})
+    assert rec["source"] == "post points"
+    assert rec["post_radius_m"] == pytest.approx(0.055, abs=0.005)
+    assert rec[F.A_POLE_DISTANCE] == pytest.approx(0.95, abs=0.005)
+
+
+def test_off_post_is_the_old_wood_beside_the_post_not_the_post_or_a_neighbours():
+    from vinedata.clouds.pole import off_post
+
+    rng = np.random.default_rng(8)
+    post, trunk, wire, neighbour = _post_with_old_wood_labelled_post(rng)
+    pts = np.concatenate([post, trunk, wire, neighbour])
+    rec = pole_distance(pts, np.full(len(pts), F.POST, np.uint8), {"side": _rail(0.95)},
+                        {"side": 0.1})
+    off = off_post(pts, rec)
+    n1, n2, n3 = len(post), len(post) + len(trunk), len(post) + len(trunk) + len(wire)
+    assert not off[:n1].any()  # the post itself
+    assert off[n1:n2].all()  # the trunk beside it
+    # the wire within 1 m of the axis (but not where it passes the post), no neighbour post
+    assert off[n2:n3].mean() > 0.9 and not off[n3:].any()
+    assert not off_post(pts, {F.A_POLE_DISTANCE: float("nan")}).any()

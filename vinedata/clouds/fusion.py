@@ -33,7 +33,7 @@ from vinedata.clouds.consistency import consistency_filter, fragment_filter
 from vinedata.clouds.dilation import apply_dilation
 from vinedata.clouds.file import KIND, write_scan_cloud
 from vinedata.clouds.params import CloudParams
-from vinedata.clouds.pole import pole_distance, post_cylinder
+from vinedata.clouds.pole import off_post, pole_distance, post_cylinder
 from vinedata.clouds.points import ClassSource, ImagePoints, camera_points, image_disparity, read_camera
 from vinedata.clouds.registration import register_scan
 from vinedata.clouds.stereo import transform
@@ -170,6 +170,15 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
         out["classes"] = out["classes"].copy()
         out["classes"][hit] = F.POST
         pole["relabelled_points"] = int(hit.sum())
+        out["info"]["class_counts"] = class_counts(out["classes"])
+    elif p.relabel_post and np.isfinite(pole.get(F.A_POLE_DISTANCE, np.nan)):
+        # the masks call old wood beside the post post (the trunk, the cordon along the
+        # wire: the shipped UNet at `full`): post points off the measured post, within
+        # OLD_WOOD_REACH_M of it, are cordon, so that they reach the skeleton input
+        off = off_post(out["points"], pole) & (out["classes"] == F.POST)
+        out["classes"] = out["classes"].copy()
+        out["classes"][off] = F.CORDON
+        pole["relabelled_points"] = int(off.sum())
         out["info"]["class_counts"] = class_counts(out["classes"])
     out["info"]["pole"] = pole
     out["info"]["seconds"] = {"points": round(t1 - t0, 3), "registration": round(t2 - t1, 3),

@@ -35,7 +35,8 @@ class CloudParams:
     multiview_average: bool = True  # plant points moved to the mean of the other images'
     # agreeing observations of them (vinedata.clouds.consistency.multiview_average)
     relabel_post: bool = True  # where the masks lack the post, the post found by geometry
-    # (vinedata.clouds.pole.post_cylinder) is relabelled from cordon to post
+    # (vinedata.clouds.pole.post_cylinder) is relabelled from cordon to post; where they
+    # label old wood beside the post post, those points (pole.off_post) become cordon
     fragment_min_points: int = 50  # drop isolated plant pieces of fewer points (0: keep all)
     register: bool = True  # ICP refinement of the initial poses
     icp: ICPParams = field(default_factory=ICPParams)

@@ -1,8 +1,12 @@
 """Pole distance measured from the fused cloud: the paper's "average distance from the robot
 to the central pole the vine grows on" (§IV-D), from data a real user has.
 
-    central_post   the post points of the vine's own post: the run of post points along the
-                   slider nearest the slider's middle (a neighbour's post may be in view)
+    post_column    the post points of the vine's own post: the tall slices along the rail
+                   under the level top of the post nearest the slider's middle (a
+                   neighbour's post may be in view; trunk or cordon points labelled post
+                   end lower)
+    central_post   where no slice is a tall column: the run of post points along the
+                   slider nearest the slider's middle
     post_axis      the post's axis direction by PCA (the post is the vertical)
     silhouette_centre  its centre: the width along the rail is its diameter, the median
                    depth of its middle third the front surface (stereo sees only the
@@ -40,6 +44,9 @@ METHOD = "post axis (PCA direction; centre from the width along the rail and the
 RADIUS_RANGE_M = (0.01, 0.25)  # a circle outside this is not a post: fall back to the centroid
 COLUMN_CELL_M = 0.02  # the horizontal grid in which vertical columns are found
 COLUMN_MIN_SPAN_M = 0.5  # a column: points spanning at least this height in one cell
+OLD_WOOD_REACH_M = 1.0  # post-labelled points off the post but this near it are old wood
+POST_BIN_M = 0.01  # slices along the rail in which the post's top is found
+POST_TOP_TOL_M = 0.08  # slices whose top is this much below the post's are not the post
 COLUMN_TOP_M = (0.02, 0.14)  # the band below the tallest column's top kept as the post:
 # under its cap (seen from above, a disc) and above the cordon (the post stands >= 15 cm
 # above the wire the trunk and arms end at)
@@ -64,6 +71,60 @@ def central_post(post: np.ndarray, rail_point: np.ndarray, rail_dir: np.ndarray,
     # the run whose centre lies nearest the slider's middle (s = 0)
     best = min(runs, key=lambda r: abs((r[0] + r[-1] + 1) * 0.5 * bin_m))
     return (b >= best[0]) & (b <= best[-1])
+
+
+def post_column(post: np.ndarray, rail_point: np.ndarray, rail_dir: np.ndarray,
+                bin_m: float = POST_BIN_M, top_tol_m: float = POST_TOP_TOL_M) -> np.ndarray:
+    """Keep mask of the points of the post in front of the slider's middle, under its own top
+    (all False when no slice of the points is a tall column).
+
+    The points are cut in `bin_m` slices along the rail. Tall slices (a height span of
+    `COLUMN_MIN_SPAN_M`) whose top (99th percentile of height) is within `top_tol_m` of the
+    second highest such top are posts; the one nearest the slider's middle seeds the run,
+    which grows over neighbouring slices level with that top. A post's cap is level across
+    its width and nothing else of the vine reaches it: masks that label the trunk beside
+    the post or the cordon along the wire post (the shipped UNet at `full` does both) give
+    slices that end lower or are flat, which would otherwise widen the silhouette, and with
+    it the fitted radius and the distance, by many centimetres.
+    """
+    p = np.asarray(post, np.float64)
+    keep = np.zeros(len(p), bool)
+    if not len(p):
+        return keep
+    h = rail_dir - (rail_dir @ Z_UP) * Z_UP
+    h = h / (np.linalg.norm(h) + 1e-12)
+    b = np.floor((p - rail_point) @ h / bin_m).astype(np.int64)
+    bins, inv, counts = np.unique(b, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    # per-slice 1st and 99th percentiles of height (under a level top the 99th varies
+    # least): heights sorted within slices, slices in order
+    z = p[np.lexsort((p[:, 2], inv)), 2]
+    start = np.r_[0, np.cumsum(counts)[:-1]]
+    top = z[start + np.floor(0.99 * (counts - 1)).astype(np.int64)]
+    bottom = z[start + np.floor(0.01 * (counts - 1)).astype(np.int64)]
+    tall = (counts >= max(3, 0.1 * counts.max())) & (top - bottom >= COLUMN_MIN_SPAN_M)
+    if not tall.any():
+        return keep
+    # the second highest top as the reference: one slice's noise does not set the bar
+    floor = np.sort(top[tall])[-min(2, int(tall.sum()))] - top_tol_m
+    ok = top >= floor
+    posts = np.flatnonzero(tall & ok)
+    seed = int(posts[np.argmin(np.abs((bins[posts] + 0.5) * bin_m))])
+
+    def grow(i: int, step: int) -> int:
+        # on to the next slice level with the top; one low slice between two level ones is
+        # sampling noise (a percentile of ~100 heights), not the post's edge
+        while True:
+            for k in (1, 2):
+                j = i + k * step
+                if 0 <= j < len(bins) and bins[j] == bins[i] + k * step and ok[j]:
+                    i = j
+                    break
+            else:
+                return i
+
+    keep[(inv >= grow(seed, -1)) & (inv <= grow(seed, 1))] = True
+    return keep
 
 
 def tallest_column(points: np.ndarray, rail_point: np.ndarray, rail_dir: np.ndarray
@@ -183,7 +244,9 @@ def pole_distance(points: np.ndarray, classes: np.ndarray, poses: Mapping[str, n
     rail_dir = rail / (np.linalg.norm(rail) + 1e-12)
     source = "post points"
     if len(post) >= MIN_POST_POINTS:
-        post = post[central_post(post, mid, rail_dir)]
+        column = post_column(post, mid, rail_dir)
+        post = post[column] if column.sum() >= MIN_POST_POINTS \
+            else post[central_post(post, mid, rail_dir)]
     if len(post) < MIN_POST_POINTS:
         wood = points[(classes == F.POST) | (classes == F.CORDON)]
         band, _ = tallest_column(wood, mid, rail_dir)
@@ -227,6 +290,19 @@ def post_cylinder(points: np.ndarray, record: dict, margin_m: float = 0.01) -> n
     return radial <= float(record["post_radius_m"]) + margin_m
 
 
-__all__ = ["MIN_POST_POINTS", "Z_UP", "carriage_centres", "central_post", "circle_centre",
+def off_post(points: np.ndarray, record: dict, reach_m: float = OLD_WOOD_REACH_M,
+             margin_m: float = 0.01) -> np.ndarray:
+    """Mask of the points outside the fitted post (radius + `margin_m` from its axis) but
+    within `reach_m` of the axis horizontally: where masks label the trunk or cordon beside
+    the post as post, these are that old wood (a neighbour's post stands farther away)."""
+    if not np.isfinite(record.get(F.A_POLE_DISTANCE, np.nan)) or "axis_point" not in record:
+        return np.zeros(len(points), bool)
+    a = np.asarray(record["axis_point"], np.float64)
+    q = np.asarray(points, np.float64) - a
+    horizontal = np.linalg.norm(q[:, :2], axis=1)
+    return ~post_cylinder(points, record, margin_m) & (horizontal <= reach_m)
+
+
+__all__ = ["MIN_POST_POINTS", "OLD_WOOD_REACH_M", "off_post", "Z_UP", "carriage_centres", "central_post", "circle_centre", "post_column",
            "fit_circle", "pole_distance", "post_axis", "post_cylinder", "silhouette_centre",
            "tallest_column"]
