@@ -148,6 +148,8 @@ def test_shipped_checkpoint_predicts_int8_on_the_cpu():
 
     m = load_model("unet-synth")
     assert m.use_int8()
+    # trained on 612-px images: 2448-px (full preset, the real cameras) images at 1/4
+    assert m.train_image_width == 612 and m.scale_for(2448) == pytest.approx(0.25)
     ck = torch.load(checkpoint_path("unet-synth"), weights_only=False)
     cal = ck["vineskel_card"]["int8_calibration"]
     # calibrated on the training seed (5), never on the held-out seed (777) it is scored on
@@ -156,3 +158,52 @@ def test_shipped_checkpoint_predicts_int8_on_the_cpu():
     with torch.no_grad():
         y = m(x)
     assert y.shape == (1, 6, 64, 64) and torch.isfinite(y).all()
+
+
+# -- the pixel scale of prediction (--scale auto) -----------------------------------------------
+
+def test_auto_scale_brings_images_to_the_training_pixel_scale():
+    m = _module()
+    assert m.scale_for(2448) == 1.0  # no training width recorded: input_scale
+    m.train_image_width = 612
+    assert m.scale_for(612) == 1.0 and m.scale_for(2448) == pytest.approx(0.25)
+    assert m.scale_for(204) == 1.0  # narrower images are not enlarged
+    m.hparams.input_scale = 0.5  # trained on half-size 612-px images
+    assert m.scale_for(612) == 0.5 and m.scale_for(1224) == pytest.approx(0.25)
+    m.predict_scale = 0.75
+    assert m.scale_for(2448) == 0.75
+    m.predict_scale, m.hparams.input_scale = "auto", 1.0
+    x = torch.randint(0, 256, (1, 3, 64, 160), dtype=torch.uint8)
+    m.train_image_width = 40  # a quarter of this width: the network sees a quarter size
+    assert m.scale_for(20) == 1.0
+    assert m.scaled(x).shape[-2:] == (16, 40)
+    with torch.no_grad():
+        out = m.predict_step({"image": x, "ref": ["s/side/0"]}, 0)
+    assert out["mask"].shape == (1, 64, 160)  # class ids at the input's full size
+
+
+def test_a_fit_records_its_image_width_and_predict_its_scale(tiny4, tmp_path):
+    import lightning as L
+
+    from training.data import VineDataModule
+    from training.module import TRAIN_WIDTH_KEY
+    from training.predict import check_scale, load_model, predict_file
+
+    dm = VineDataModule(str(tiny4), crop=32, batch_size=4, scale=1.0, num_workers=0)
+    model = _module()
+    trainer = L.Trainer(max_steps=1, logger=False, enable_progress_bar=False,
+                        enable_model_summary=False, limit_val_batches=0,
+                        default_root_dir=tmp_path)
+    trainer.fit(model, datamodule=dm)
+    ckpt = tmp_path / "fit.ckpt"
+    trainer.save_checkpoint(ckpt)
+    assert torch.load(ckpt, weights_only=False)[TRAIN_WIDTH_KEY] == 40 == dm.image_width()
+    assert load_model(ckpt).train_image_width == 40
+    out = predict_file(ckpt, tiny4, tmp_path / "m.h5", scans=["scan000"], progress=False,
+                       scale=0.5)
+    with h5py.File(out) as f:
+        p = json.loads(f.attrs["params"])
+    assert p["scale"] == 0.5 and p["train_image_width"] == 40
+    for bad in (0, -1, "big", 9):
+        with pytest.raises(VineError, match="--scale must be 'auto' or a number"):
+            check_scale(bad)

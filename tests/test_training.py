@@ -590,7 +590,7 @@ def test_exported_float16_checkpoint_predicts_like_the_original(tiny4, fitted, t
 
 # -- shipped checkpoint and configs, the command layer ----------------------------------------
 
-SHIPPED_SHA256 = "585407c8627c70ca63d8eff8b176e48884005ef385c02cf6d3900d3342ed5937"
+SHIPPED_SHA256 = "463fb5ac078a4b603801733f4fb23479ea14dc3efda8d8f6100311d35843ec32"
 
 
 def test_shipped_checkpoint_and_configs_are_found_by_name_inside_the_package(tmp_path, monkeypatch):

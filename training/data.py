@@ -210,6 +210,14 @@ class VineDataModule(L.LightningDataModule):
                 raise VineError(f"{self.path}: the {k} split differs from the one in the "
                                 f"checkpoint (other seed, fractions or dataset?)")
 
+    def image_width(self) -> int:
+        """Width in pixels of the file's full-size images (of its first labelled image)."""
+        with VineFile(self.path) as vf:
+            refs = labelled_images(vf, self.pairs)
+            if not refs:
+                raise VineError(f"{self.path}: no labelled images")
+            return int(vf.scan(refs[0].scan_id).image_shape(refs[0].pair)[1])
+
     def setup(self, stage: str) -> None:
         if stage == "predict":
             self.predict_set = ScanImages(self.path, self.predict_scans or None, self.pairs)

@@ -56,6 +56,11 @@ class VineCLI(base_cli()):
                                 help="also store float16 class probabilities")
             parser.add_argument("--overwrite", action=ActionYesNo, nargs="?", default=False,
                                 help="replace an existing masks file")
+            parser.add_argument("--scale", type=str, default="auto",
+                                help="resize before the network: 'auto' (the default) "
+                                     "shrinks wider images to the pixel scale the checkpoint "
+                                     "was trained at (a model trained on 612-px images reads "
+                                     "2448-px ones at 0.25), or a factor")
             parser.add_argument("--int8", action=ActionYesNo, nargs="?", default=True,
                                 help="predict with the int8 network on the CPU when the "
                                      "checkpoint is quantized (vine train quantize); "
@@ -69,6 +74,9 @@ class VineCLI(base_cli()):
         if self.config.get("subcommand") == "predict":
             cfg = self.config["predict"]
             check_writable(cfg["out"], cfg["overwrite"])  # before anything is built or logged
+            from training.predict import check_scale
+
+            check_scale(cfg["scale"])
 
     def before_predict(self) -> None:
         from training.predict import MasksFileWriter
@@ -78,7 +86,7 @@ class VineCLI(base_cli()):
                                             dilate_px=cfg["dilate"],
                                             probabilities=cfg["probabilities"],
                                             overwrite=cfg["overwrite"],
-                                            int8=cfg["int8"],
+                                            int8=cfg["int8"], scale=cfg["scale"],
                                             params={"ckpt": cfg.get("ckpt_path"),
                                                     "arch": self.model.hparams.arch})
         self.trainer.callbacks.append(self.masks_writer)

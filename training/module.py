@@ -34,6 +34,7 @@ STAGE_KEY = {"train": "fit_", "val": "val_", "test": "test_"}
 MEAN, STD = 0.5, 0.25  # of uint8/255 images; fixed so a checkpoint needs no dataset statistics
 LOSSES = ("ce", "focal", "dice", "ce+dice")
 AUTO_WEIGHTS = "auto"
+TRAIN_WIDTH_KEY = "train_image_width"  # the checkpoint entry
 MAX_AUTO_WEIGHT = 10.0
 
 
@@ -171,6 +172,10 @@ class SegModule(L.LightningModule):
         # checkpoint; the int8 network is built on the first prediction on the CPU and kept
         # out of the state dict (a plain attribute, not a submodule)
         self.int8 = True
+        # the full-size width of the training images (saved with the checkpoint): predict
+        # at `predict_scale="auto"` resizes other images to the pixel scale trained at
+        self.train_image_width: int | None = None
+        self.predict_scale: float | str = "auto"
         self.int8_observers: dict | None = None
         self.__dict__["_int8_net"] = None
 
@@ -225,16 +230,43 @@ class SegModule(L.LightningModule):
                                                                example)
         return self._int8_net is not None
 
+    def scaled(self, image: torch.Tensor) -> torch.Tensor:
+        """Float (0..1) images resized by `scale_for` their width, as predict feeds them."""
+        x = image.float() / 255.0 if image.dtype == torch.uint8 else image
+        s = self.scale_for(int(image.shape[-1]))
+        if s != 1.0:
+            x = Fn.interpolate(x, scale_factor=s, mode="area" if s < 1 else "bilinear",
+                               recompute_scale_factor=False)
+        return x
+
+    def scale_for(self, width: int) -> float:
+        """The resize predict applies to an image `width` pixels wide: `predict_scale` when a
+        number; with "auto", the training scale (`input_scale`), times training width over
+        `width` where the image is wider than the training images, so that a model trained on
+        612-pixel images sees a 2448-pixel image at its training pixel scale. Narrower
+        images are not enlarged: on 204-pixel `test` scans the shipped UNet scores cordon
+        F1 0.933 as they are and 0.556 enlarged 3x (enlarging blurs the edges it learned)."""
+        s = self.predict_scale
+        if s != "auto":
+            return float(s)
+        s = float(self.hparams.input_scale)
+        if self.train_image_width and width > self.train_image_width:
+            return s * self.train_image_width / width
+        return s
+
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         from training.quantize import OBSERVERS_KEY
 
         if self.int8_observers:
             checkpoint[OBSERVERS_KEY] = self.int8_observers
+        if self.train_image_width:
+            checkpoint[TRAIN_WIDTH_KEY] = int(self.train_image_width)
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         from training.quantize import OBSERVERS_KEY
 
         self.int8_observers = checkpoint.get(OBSERVERS_KEY)
+        self.train_image_width = checkpoint.get(TRAIN_WIDTH_KEY)
         self.__dict__["_int8_net"] = None
 
     def on_predict_start(self) -> None:
@@ -242,9 +274,13 @@ class SegModule(L.LightningModule):
 
     def on_fit_start(self) -> None:
         # training changes the weights the observers were calibrated on: a checkpoint of
-        # this fit is float until it is quantized again
+        # this fit is float until it is quantized again; it records the training images'
+        # width for predict's "auto" scale
         self.int8_observers = None
         self.__dict__["_int8_net"] = None
+        dm = self.trainer.datamodule if self.trainer is not None else None
+        if dm is not None and hasattr(dm, "image_width"):
+            self.train_image_width = dm.image_width()
 
     def setup(self, stage: str) -> None:
         if stage == "fit" and self.hparams.class_weights == AUTO_WEIGHTS:
@@ -311,12 +347,7 @@ class SegModule(L.LightningModule):
         """Class ids (and optionally probabilities) at the full size of each input image."""
         image = batch["image"]
         size = image.shape[-2:]
-        x = image.float() / 255.0 if image.dtype == torch.uint8 else image
-        s = float(self.hparams.input_scale)
-        if s != 1.0:
-            x = Fn.interpolate(x, scale_factor=s, mode="area" if s < 1 else "bilinear",
-                               recompute_scale_factor=False)
-        logits = self(x)
+        logits = self(self.scaled(image))
         if logits.shape[-2:] != size:
             logits = Fn.interpolate(logits, size=size, mode="bilinear", align_corners=False)
         out = {"ref": batch["ref"], "mask": class_ids(logits).to(torch.uint8)}

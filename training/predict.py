@@ -23,14 +23,28 @@ from vinedata.masks import MasksWriter
 from vinedata.torch_data import parse_ref
 
 
+def check_scale(scale: float | str) -> float | str:
+    """`--scale`: "auto" or a positive number (the resize applied before the network)."""
+    if scale == "auto":
+        return scale
+    try:
+        v = float(scale)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if not (v > 0 and v <= 4):
+        raise VineError(f"--scale must be 'auto' or a number in (0, 4], got {scale!r}")
+    return v
+
+
 class MasksFileWriter(BasePredictionWriter):
     """Collect predict_step outputs per (scan, pair) and write them through MasksWriter."""
 
     def __init__(self, out: str | os.PathLike, dataset: str | os.PathLike, dilate_px: float = 0,
                  probabilities: bool = False, overwrite: bool = False, params: dict | None = None,
-                 int8: bool = True):
+                 int8: bool = True, scale: float | str = "auto"):
         super().__init__(write_interval="batch")
         self.int8 = int8
+        self.scale = check_scale(scale)
         if dilate_px < 0:
             raise VineError(f"--dilate must be >= 0 pixels, got {dilate_px}")
         self.out, self.dataset = Path(out), Path(dataset)
@@ -49,6 +63,9 @@ class MasksFileWriter(BasePredictionWriter):
         # recorded in the masks file: whether these masks came from the int8 network
         pl_module.int8 = pl_module.int8 and self.int8
         self.params["int8"] = bool(pl_module.use_int8())
+        pl_module.predict_scale = self.scale
+        self.params["scale"] = self.scale
+        self.params["train_image_width"] = getattr(pl_module, "train_image_width", None)
         self._w = MasksWriter(self.out, self.dataset, self.params, overwrite=self.overwrite)
         self._w.__enter__()
 
@@ -98,10 +115,10 @@ class MasksFileWriter(BasePredictionWriter):
 def predict_file(ckpt_path: str | os.PathLike, dataset: str | os.PathLike, out: str | os.PathLike,
                  dilate_px: float = 0, probabilities: bool = False, overwrite: bool = False,
                  scans: list[str] | None = None, progress: bool = True,
-                 int8: bool = True) -> Path:
+                 int8: bool = True, scale: float | str = "auto") -> Path:
     """Masks for every image of `dataset` from a checkpoint (the library form of
     `vine train predict`, used by `vine demo`); `int8=False` predicts in float32 even from a
-    quantized checkpoint."""
+    quantized checkpoint; `scale` is `--scale` ("auto": the training pixel scale)."""
     import lightning as L
 
     from training.data import VineDataModule
@@ -111,7 +128,8 @@ def predict_file(ckpt_path: str | os.PathLike, dataset: str | os.PathLike, out: 
     model = load_model(ckpt_path, int8)
     dm = VineDataModule(str(dataset), predict_scans=scans)
     writer = MasksFileWriter(out, dataset, dilate_px, probabilities, overwrite,
-                             params={"ckpt": str(ckpt_path), "arch": model.hparams.arch})
+                             params={"ckpt": str(ckpt_path), "arch": model.hparams.arch},
+                             int8=int8, scale=scale)
     trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, callbacks=[writer],
                         enable_progress_bar=progress, enable_model_summary=False)
     trainer.predict(model, datamodule=dm, return_predictions=False)

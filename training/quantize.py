@@ -89,13 +89,14 @@ def int8_network(net: nn.Module, observers: dict[str, torch.Tensor],
 
 def calibration_inputs(model, dataset, images: int = 32, scans: list[str] | None = None):
     """`images` left images spread evenly over `dataset` (every scan, pair and position in
-    file order), each normalised and padded as `model` does before its network."""
+    file order), each resized, normalised and padded as `model`'s predict does before its
+    network."""
     from vinedata.torch_data import ScanImages
 
     ds = ScanImages(dataset, scans)
     n = max(1, min(images, len(ds)))
     for i in torch.linspace(0, len(ds) - 1, n).round().long().unique().tolist():
-        yield model.network_input(ds[i]["image"][None])
+        yield model.network_input(model.scaled(ds[i]["image"][None]))
 
 
 def _dataset_attrs(dataset) -> dict:

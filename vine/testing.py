@@ -272,6 +272,7 @@ TRAIN_CASES = [
     ("train predict: clouds file as dataset", ["train", "predict", "--ckpt_path", "{ckpt}", "--data.path", "{clouds}", "--out", "{out:m5.h5}"], "{clouds}", []),
     ("train predict: dataset with no scans", ["train", "predict", "--ckpt_path", "{ckpt}", "--data.path", "{noscans}", "--out", "{out:m6.h5}"], "{noscans}", []),
     ("train predict: existing output, no --overwrite", ["train", "predict", "--ckpt_path", "{ckpt}", "--data.path", "{tiny}", "--out", "{exists:m.h5}"], "{exists:m.h5}", []),
+    ("train predict: scale out of range", ["train", "predict", "--ckpt_path", "{ckpt}", "--data.path", "{tiny}", "--out", "{out:m7.h5}", "--scale", "0"], "--scale", []),
     ("train quantize: missing checkpoint", ["train", "quantize", "{missing_dir}/m.ckpt", "{tiny}", "{out:q1.ckpt}"], "{missing_dir}/m.ckpt", []),
     ("train quantize: corrupt checkpoint", ["train", "quantize", "{corrupt_ckpt}", "{tiny}", "{out:q2.ckpt}"], "{corrupt_ckpt}", []),
     ("train quantize: truncated calibration dataset", ["train", "quantize", "{ckpt}", "{truncated}", "{out:q3.ckpt}"], "{truncated}", []),
