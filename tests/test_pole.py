@@ -167,3 +167,27 @@ def test_off_post_is_the_old_wood_beside_the_post_not_the_post_or_a_neighbours()
     # the wire within 1 m of the axis (but not where it passes the post), no neighbour post
     assert off[n2:n3].mean() > 0.9 and not off[n3:].any()
     assert not off_post(pts, {F.A_POLE_DISTANCE: float("nan")}).any()
+
+
+def test_post_relabelling_corrects_the_masks_in_the_direction_the_record_says():
+    from vinedata.clouds.pole import post_relabelling
+
+    rng = np.random.default_rng(9)
+    post, trunk, wire, neighbour = _post_with_old_wood_labelled_post(rng)
+    pts = np.concatenate([post, trunk, wire, neighbour])
+    n1, n2 = len(post), len(post) + len(trunk)
+    # masks that call the trunk and wire post: those points become cordon, the posts stay
+    cls = np.full(len(pts), F.POST, np.uint8)
+    rec = pole_distance(pts, cls, {"side": _rail(0.95)}, {"side": 0.1})
+    hit, to = post_relabelling(pts, cls, rec)
+    assert to == F.CORDON and not hit[:n1].any() and hit[n1:n2].all()
+    assert not hit[n2 + len(wire):].any()  # the neighbour's post is left alone
+    # masks that call the post cordon: the geometry's post becomes post, the arms stay
+    cls = np.full(len(pts), F.CORDON, np.uint8)
+    rec = pole_distance(pts, cls, {"side": _rail(0.95)}, {"side": 0.1})
+    assert rec["source"] != "post points"
+    hit, to = post_relabelling(pts, cls, rec)
+    assert to == F.POST and hit[:n1].mean() > 0.95 and hit[n2:n2 + len(wire)].mean() < 0.1
+    # no pole measured: nothing changes
+    hit, _ = post_relabelling(pts, cls, {F.A_POLE_DISTANCE: float("nan")})
+    assert not hit.any()

@@ -584,6 +584,10 @@ def test_exported_float16_checkpoint_predicts_like_the_original(tiny4, fitted, t
         la, lb = a(x), b(x)
     assert (la.argmax(1) == lb.argmax(1)).float().mean() > 0.99
     assert torch.load(dst, weights_only=False)["vineskel_card"]["note"] == "test"
+    # what predict's "auto" scale needs survives the export
+    from training.module import TRAIN_WIDTH_KEY
+
+    assert torch.load(dst, weights_only=False)[TRAIN_WIDTH_KEY] == 40 == b.train_image_width
     with pytest.raises(VineError, match="exists"):
         export_checkpoint(src, dst)
 

@@ -19,7 +19,9 @@ from vinedata.atomic import atomic_path
 from vinedata.errors import VineError
 
 KEEP = ("epoch", "global_step", "pytorch-lightning_version", "hyper_parameters",
-        "hparams_name", "VineDataModule", "int8_observers")
+        "hparams_name", "VineDataModule",
+        "int8_observers", "train_image_width")  # SegModule's own: quantize.OBSERVERS_KEY,
+# module.TRAIN_WIDTH_KEY (predict's int8 network and its "auto" scale need them)
 
 
 def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike, half: bool = True,

@@ -11,8 +11,8 @@ it; only prediction runs int8, and `vine train predict --int8 false` turns that 
 
 Calibrate on images of the training distribution (the shipped checkpoint: its own training
 seed), not on the scans to be scored. Measured side by side (`benchmarks/seg_checkpoint.py`,
-docs/training.md): ~2.8x faster forward passes on this 2-core CPU, the held-out F1 within a
-few thousandths of the float model's.
+docs/training.md): 51.7 against 116.4 ms per 612x512 image on this 2-core CPU (2.25x),
+the held-out F1 within a few thousandths of the float model's.
 
 This is torch's FX graph-mode quantization (`torch.ao.quantization.quantize_fx`), which
 torch marks as moving to `torchao`; it is what the pinned torch ships, and nothing else of

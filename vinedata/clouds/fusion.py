@@ -33,7 +33,7 @@ from vinedata.clouds.consistency import consistency_filter, fragment_filter
 from vinedata.clouds.dilation import apply_dilation
 from vinedata.clouds.file import KIND, write_scan_cloud
 from vinedata.clouds.params import CloudParams
-from vinedata.clouds.pole import off_post, pole_distance, post_cylinder
+from vinedata.clouds.pole import pole_distance, post_relabelling
 from vinedata.clouds.points import ClassSource, ImagePoints, camera_points, image_disparity, read_camera
 from vinedata.clouds.registration import register_scan
 from vinedata.clouds.stereo import transform
@@ -164,21 +164,11 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
                disparities=disparities)
     pole = pole_distance(out["points"], out["classes"], out["poses"],
                          {k: c.baseline_m for k, c in cams.items()})
-    if p.relabel_post and pole.get("source", "post points") != "post points":
-        # the masks missed the post (labelled it cordon): the geometry's post is post
-        hit = post_cylinder(out["points"], pole) & (out["classes"] == F.CORDON)
+    if p.relabel_post:
+        hit, to = post_relabelling(out["points"], out["classes"], pole)
         out["classes"] = out["classes"].copy()
-        out["classes"][hit] = F.POST
+        out["classes"][hit] = to
         pole["relabelled_points"] = int(hit.sum())
-        out["info"]["class_counts"] = class_counts(out["classes"])
-    elif p.relabel_post and np.isfinite(pole.get(F.A_POLE_DISTANCE, np.nan)):
-        # the masks call old wood beside the post post (the trunk, the cordon along the
-        # wire: the shipped UNet at `full`): post points off the measured post, within
-        # OLD_WOOD_REACH_M of it, are cordon, so that they reach the skeleton input
-        off = off_post(out["points"], pole) & (out["classes"] == F.POST)
-        out["classes"] = out["classes"].copy()
-        out["classes"][off] = F.CORDON
-        pole["relabelled_points"] = int(off.sum())
         out["info"]["class_counts"] = class_counts(out["classes"])
     out["info"]["pole"] = pole
     out["info"]["seconds"] = {"points": round(t1 - t0, 3), "registration": round(t2 - t1, 3),

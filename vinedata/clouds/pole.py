@@ -303,6 +303,22 @@ def off_post(points: np.ndarray, record: dict, reach_m: float = OLD_WOOD_REACH_M
     return ~post_cylinder(points, record, margin_m) & (horizontal <= reach_m)
 
 
-__all__ = ["MIN_POST_POINTS", "OLD_WOOD_REACH_M", "off_post", "Z_UP", "carriage_centres", "central_post", "circle_centre", "post_column",
+def post_relabelling(points: np.ndarray, classes: np.ndarray, record: dict
+                     ) -> tuple[np.ndarray, int]:
+    """The points whose class the measured post corrects, and their new class.
+
+    Where the masks missed the post (the record's post came from the tallest column), the
+    cordon points inside the post's cylinder become post, so they stay out of the skeleton
+    input. Where the post came from post points, the post points off it but near it
+    (`off_post`: the trunk, the cordon along the wire, which masks at `full` call post)
+    become cordon, so they reach it. No pole measured: nothing.
+    """
+    classes = np.asarray(classes)
+    if record.get("source", "post points") != "post points":
+        return post_cylinder(points, record) & (classes == F.CORDON), F.POST
+    return off_post(points, record) & (classes == F.POST), F.CORDON
+
+
+__all__ = ["MIN_POST_POINTS", "OLD_WOOD_REACH_M", "off_post", "post_relabelling", "Z_UP", "carriage_centres", "central_post", "circle_centre", "post_column",
            "fit_circle", "pole_distance", "post_axis", "post_cylinder", "silhouette_centre",
            "tallest_column"]
