@@ -571,6 +571,30 @@ def test_compare_runs_seeds_at_equal_steps_and_writes_table_and_figure(tiny4, tm
         main(["compare", str(tiny4), str(tmp_path / "cmp2"), "--models", "vgg"])
 
 
+def test_a_fine_tuned_checkpoint_loads_without_the_file_it_started_from(tiny4, fitted, tmp_path):
+    """A fine-tuning run's checkpoint names its starting checkpoint (init_weights), a path on
+    the machine it was trained on: predicting from it elsewhere must not open that path, and
+    the export keeps it as provenance in the card only."""
+    from training.cli import main
+    from training.export import export_checkpoint
+    from training.predict import load_model
+    from vinedata.masks import masks_scan_ids
+
+    ck = torch.load(fitted / "checkpoints/last.ckpt", map_location="cpu", weights_only=False)
+    gone = str(tmp_path / "elsewhere" / "best-026.ckpt")  # never existed here
+    ck["hyper_parameters"]["init_weights"] = gone
+    tuned = tmp_path / "tuned.ckpt"
+    torch.save(ck, tuned)
+    assert load_model(tuned).hparams.init_weights is None
+    out = tmp_path / "masks.h5"
+    assert main(["predict", "--ckpt_path", str(tuned), "--data.path", str(tiny4), "--out", str(out),
+                 "--data.predict_scans", "[scan001]", "--trainer.enable_progress_bar", "false"]) == 0
+    assert masks_scan_ids(out) == ["scan001"]
+    shipped = torch.load(export_checkpoint(tuned, tmp_path / "ship.ckpt"), weights_only=False)
+    assert shipped["hyper_parameters"]["init_weights"] is None
+    assert shipped["vineskel_card"]["init_weights"] == gone
+
+
 def test_exported_float16_checkpoint_predicts_like_the_original(tiny4, fitted, tmp_path):
     from training.export import export_checkpoint
     from training.predict import load_model
@@ -594,7 +618,7 @@ def test_exported_float16_checkpoint_predicts_like_the_original(tiny4, fitted, t
 
 # -- shipped checkpoint and configs, the command layer ----------------------------------------
 
-SHIPPED_SHA256 = "463fb5ac078a4b603801733f4fb23479ea14dc3efda8d8f6100311d35843ec32"
+SHIPPED_SHA256 = "5fcbccc3ae6b3d28b9e35e5d3f562517f7d513dc628bc394c92b8644c9494d5f"
 
 
 def test_shipped_checkpoint_and_configs_are_found_by_name_inside_the_package(tmp_path, monkeypatch):
@@ -613,6 +637,10 @@ def test_shipped_checkpoint_and_configs_are_found_by_name_inside_the_package(tmp
     ck = checkpoint_path("unet-synth")
     assert ck == pkg / "checkpoints" / "unet-synth.ckpt" == checkpoint_path("unet-synth.ckpt")
     assert hashlib.sha256(ck.read_bytes()).hexdigest() == SHIPPED_SHA256  # the same bytes
+    # nothing in its hyper-parameters names a file of the machine it was trained on
+    hp = torch.load(ck, map_location="cpu", weights_only=False)["hyper_parameters"]
+    assert hp["init_weights"] is None
+    assert not [v for v in hp.values() if isinstance(v, str) and ("/" in v or "\\" in v)]
     assert yaml.safe_load(config_path("unet-quick").read_text())["model"]["arch"] == "unet"
     with pytest.raises(VineError, match="no shipped checkpoint 'vgg'; shipped: unet-synth"):
         checkpoint_path("vgg")

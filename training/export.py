@@ -39,6 +39,12 @@ def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike, half: bool
     out = {k: ck[k] for k in KEEP if k in ck}
     out["state_dict"] = sd
     out["vineskel_card"] = dict(card or {}, source_checkpoint=str(src), float16=half)
+    # A fine-tuned run names the checkpoint it started from (a path on the training
+    # machine): provenance for the card, not a hyper-parameter that loading would open.
+    hp = out["hyper_parameters"] = dict(out["hyper_parameters"])
+    if hp.get("init_weights"):
+        out["vineskel_card"]["init_weights"] = str(hp["init_weights"])
+    hp["init_weights"] = None
     with atomic_path(dst, overwrite) as tmp:
         torch.save(out, tmp)
     return Path(dst)
