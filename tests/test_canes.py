@@ -196,6 +196,37 @@ def test_crossing_canes_go_straight_on(vine_model):
         assert np.linalg.norm(c.tip - canes[k][-1]) < 1e-6
 
 
+def test_a_cane_base_is_found_on_the_cordon_axis_not_on_the_bump_where_canes_join():
+    """The joint fit pulls the cordon nodes where canes leave a spur towards the canes (up
+    and towards the camera): the base is looked for on the axis without that bump."""
+    from skeleton.canes.decompose import base_on_axis, cordon_axis, split_cordon
+    from vinedata.geometry import edge_samples
+    from scipy.spatial import cKDTree
+
+    b, canes, _ = build_vine()
+    nodes = np.array(b.nodes)
+    base = canes["A"][0].copy()  # on the left arm at x = -0.5, the true base
+    arm = (np.abs(nodes[:, 2] - 1.7) < 1e-9) & (np.abs(nodes[:, 0] - base[0]) <= 0.021)
+    assert arm.sum() == 3  # the base node and one on each side, 2 cm apart
+    nodes[arm] += [0.0, -0.01, 0.02]  # pulled 2 cm up and 1 cm towards the camera
+    b.nodes = list(nodes)
+    sk = b.skeleton()
+    vc = CaneModel().run(sk, scan_id="v")
+    a = nearest(vc, canes["A"])
+    assert a.attached and np.linalg.norm(a.polyline[0] - base) < 0.004
+    # the cordon's samples as they are put it on the bump, 2 cm off
+    ecls = edge_classes(sk)
+    cordon = ecls == F.CORDON
+    raw = edge_samples(sk.nodes, sk.edges[cordon], 0.01)[0]
+    off = base_on_axis(a.polyline[1:], cKDTree(raw), raw)
+    assert np.linalg.norm(off - base) > 0.015
+    # the axis is the straight arm again, and nothing is removed where no cane joins
+    axis = cordon_axis(sk, cordon, split_cordon(sk, ecls)[1])
+    left = axis[(axis[:, 2] > 1.6) & (axis[:, 0] < -0.1)]
+    assert np.abs(left[:, 1:] - [0.0, 1.7]).max() < 1e-9
+    assert left[:, 0].min() < -0.98 and np.diff(np.sort(left[:, 0])).max() <= 0.01 + 1e-9
+
+
 def test_spur_rule_cuts_two_nodes_up_perpendicular_from_the_camera_side(vine_model):
     _, canes, vc = vine_model
     cut = SpurRule(nodes=2).apply(vc)

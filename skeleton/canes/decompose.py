@@ -8,6 +8,7 @@
     base_nodes       where canes start: cane nodes on or against the cordon
     trace_canes      walk each cane from its base, straight on through crossings and gaps
                      (`skeleton.canes.trace`: pair_junctions, bridge_gaps, split_kinks)
+    cordon_axis      the cordon's axis without the bumps where canes join it
     base_on_axis     where a cane meets the cordon's axis
     attribute        this vine / left / right neighbour, from where the base sits
     CaneModel.run    the steps above in order -> `VineCanes` (cuts by a rule: `rules`)
@@ -35,7 +36,7 @@ from skeleton.canes.trace import (bridge_gaps, branches, drop_barbs, pair_juncti
 from skeleton.model import Skeleton
 
 __all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent",
-           "branches", "base_nodes", "base_on_axis", "trace_canes", "attribute",
+           "branches", "base_nodes", "cordon_axis", "base_on_axis", "trace_canes", "attribute",
            "CONCORD_INTERNODE_M", "CONCORD_VINE_SPACING_M"]
 
 # Internode length of the default node (bud) count. The Oxford Companion to Wine (3rd ed.,
@@ -188,6 +189,69 @@ def base_on_axis(poly: np.ndarray, axis: cKDTree, axis_pts: np.ndarray, reach_m:
     return axis_pts[j[int(np.argmin(dist))]]
 
 
+def cordon_axis(skel: Skeleton, cordon: np.ndarray, arms: np.ndarray | None = None,
+                step_m: float = 0.01, window_m: float = 0.1) -> np.ndarray:
+    """Samples along the cordon's axis: its edges, with each node where canes join it taken
+    out (A-J-B becomes A-B where J is shared with other edges and has two cordon edges).
+
+    The joint line fit places a node shared by the cordon and a cane between the two lines,
+    towards the wood's surface where the cane leaves it: the cordon's polyline has a bump
+    there of up to its radius (2-3 cm), and a base looked for on it lands on the surface.
+    Where canes leave a spur together the pull spans several nodes, so the samples of the
+    `arms` (old wood along the row, x) also take the median height and depth (y, z) of the
+    arm samples within `window_m` along the row (and 0.1 m across it): a bump that covers less
+    than half of a window is removed.
+    """
+    e = skel.edges[cordon]
+    n = len(skel.nodes)
+    if len(e) == 0:
+        return np.zeros((0, 3))
+    cdeg = np.bincount(e.ravel(), minlength=n)
+    other = np.zeros(n, bool)
+    other[skel.edges[~cordon].ravel()] = True
+    bump = (cdeg == 2) & other
+    nbr: dict[int, list[int]] = {}
+    for a, b in e:
+        nbr.setdefault(int(a), []).append(int(b))
+        nbr.setdefault(int(b), []).append(int(a))
+    out = set()
+    for a, b in e:
+        for u, v in ((int(a), int(b)), (int(b), int(a))):
+            if bump[u]:
+                continue
+            prev, w, steps = u, v, 0
+            while bump[w] and steps < len(e):  # through the bumps to the next plain node
+                prev, w = w, next(x for x in nbr[w] if x != prev)
+                steps += 1
+            if not bump[w]:
+                out.add((min(u, w), max(u, w)))
+    if bump[e].all(axis=1).any():  # a loop of bumps only: its edges as they are
+        out |= {(int(min(a, b)), int(max(a, b))) for a, b in e[bump[e].all(axis=1)]}
+    ax = np.array(sorted(out), np.int64).reshape(-1, 2)
+    ax = ax[ax[:, 0] != ax[:, 1]]
+    if len(ax) == 0:
+        ax = e
+    pts, sid = edge_samples(skel.nodes, ax, step_m)
+    if arms is None or not arms.any() or window_m <= 0:
+        return pts
+    arm_nodes = np.zeros(n, bool)
+    arm_nodes[skel.edges[arms].ravel()] = True
+    a = arm_nodes[ax].all(axis=1)[sid]
+    if a.sum() < 3:
+        return pts
+    ap = pts[a]
+    tree = cKDTree(ap)
+    smooth = ap.copy()
+    for i, nb in enumerate(tree.query_ball_point(ap, np.hypot(window_m, 0.1))):
+        nb = np.asarray(nb)
+        nb = nb[(np.abs(ap[nb, 0] - ap[i, 0]) <= window_m)
+                & (np.linalg.norm(ap[nb, 1:] - ap[i, 1:], axis=1) <= 0.1)]
+        smooth[i, 1:] = np.median(ap[nb, 1:], axis=0)
+    pts = pts.copy()
+    pts[a] = smooth
+    return pts
+
+
 # ---- step 7: attribution ------------------------------------------------------------------
 def attribute(base: np.ndarray, extent: tuple[float, float]) -> int:
     """This vine when the base lies within the cordon's extent along the row, else the side.
@@ -211,6 +275,8 @@ class CaneModel:
     cordon_radius_m: thickness that makes an unlabelled edge old wood;
     gap_m: gap along the wire that ends this vine's cordon;
     attach_m: how far from the cordon's surface a cane end still counts as its base;
+    axis_window_m: the run along the row over which the cordon's axis is taken as the
+    median of its skeleton (`cordon_axis`), where bases are placed;
     barb_m: side spikes shorter than this are removed before tracing;
     merge_m: junctions closer than this along the skeleton are one junction;
     max_turn_deg / radius_weight_deg: how a cane goes on through a junction;
@@ -223,6 +289,7 @@ class CaneModel:
 
     RANGES = {"internode_m": (0.02, 0.5), "vine_spacing_m": (0.5, 6.0),
               "cordon_radius_m": (0.002, 0.05), "gap_m": (0.005, 1.0), "attach_m": (0.0, 0.2),
+              "axis_window_m": (0.0, 0.5),
               "barb_m": (0.0, 0.2), "merge_m": (0.0, 0.2),
               "max_turn_deg": (5.0, 120.0), "radius_weight_deg": (0.0, 200.0),
               "bridge_m": (0.0, 0.5), "kink_deg": (10.0, 180.0), "max_diameter_m": (0.002, 0.1),
@@ -230,7 +297,8 @@ class CaneModel:
 
     def __init__(self, internode_m: float = CONCORD_INTERNODE_M,
                  vine_spacing_m: float = CONCORD_VINE_SPACING_M, cordon_radius_m: float = 0.009,
-                 gap_m: float = 0.08, attach_m: float = 0.03, barb_m: float = 0.03,
+                 gap_m: float = 0.08, attach_m: float = 0.03, axis_window_m: float = 0.1,
+                 barb_m: float = 0.03,
                  merge_m: float = 0.03, max_turn_deg: float = 45.0,
                  radius_weight_deg: float = 20.0, bridge_m: float = 0.15,
                  kink_deg: float = 60.0, max_diameter_m: float = 0.016,
@@ -240,6 +308,7 @@ class CaneModel:
         self.cordon_radius_m = cordon_radius_m
         self.gap_m = gap_m
         self.attach_m = attach_m
+        self.axis_window_m = axis_window_m
         self.barb_m = barb_m
         self.merge_m = merge_m
         self.max_turn_deg = max_turn_deg
@@ -287,7 +356,9 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
     cordon_pts, cordon_sid = edge_samples(skel.nodes, skel.edges[cordon], 0.01)
     cordon_r = skel.radius[cordon][cordon_sid]
     traced = trace_canes(skel, brs, links, bases, cordon_pts)
-    axis = cKDTree(cordon_pts) if len(cordon_pts) else None
+    axis_pts = cordon_axis(skel, cordon, arms, window_m=p.axis_window_m)
+    axis = cKDTree(axis_pts) if len(axis_pts) else None
+    near = cKDTree(cordon_pts) if len(cordon_pts) else None
     canes: list[Cane] = []
     new_id: dict[int, int] = {}
     dropped = thick = 0
@@ -306,7 +377,7 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
         if not attached and parent is None and axis is not None:
             # a piece split off at a kink, or walked from a junction, may still end on the
             # cordon: that end is its base
-            d, j = axis.query(poly[[0, -1]])
+            d, j = near.query(poly[[0, -1]])
             gap = d - cordon_r[j]
             if min(gap) <= p.attach_m:
                 attached = True
@@ -316,7 +387,7 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
             # a cane starts on the cordon's axis (as the truth's do): the skeleton joins it
             # at the wood's surface or short of it, so its first direction is followed back
             # to where it passes closest to the axis
-            base = base_on_axis(poly, axis, cordon_pts)
+            base = base_on_axis(poly, axis, axis_pts)
             if np.linalg.norm(base - poly[0]) > 1e-6:
                 poly = np.vstack([base, poly])
                 rad = np.concatenate([[rad[0]], rad])
