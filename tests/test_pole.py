@@ -176,18 +176,42 @@ def test_post_relabelling_corrects_the_masks_in_the_direction_the_record_says():
     post, trunk, wire, neighbour = _post_with_old_wood_labelled_post(rng)
     pts = np.concatenate([post, trunk, wire, neighbour])
     n1, n2 = len(post), len(post) + len(trunk)
+    n3 = n2 + len(wire)
     # masks that call the trunk and wire post: those points become cordon, the posts stay
     cls = np.full(len(pts), F.POST, np.uint8)
     rec = pole_distance(pts, cls, {"side": _rail(0.95)}, {"side": 0.1})
-    hit, to = post_relabelling(pts, cls, rec)
-    assert to == F.CORDON and not hit[:n1].any() and hit[n1:n2].all()
-    assert not hit[n2 + len(wire):].any()  # the neighbour's post is left alone
+    assert rec["top_m"] + rec["axis_point"][2] == pytest.approx(1.8, abs=0.02)
+    new = post_relabelling(pts, cls, rec)
+    assert (new[:n1] == F.POST).all() and (new[n1:n2] == F.CORDON).all()
+    assert (new[n3:] == F.POST).all()  # the neighbour's post is left alone
     # masks that call the post cordon: the geometry's post becomes post, the arms stay
     cls = np.full(len(pts), F.CORDON, np.uint8)
     rec = pole_distance(pts, cls, {"side": _rail(0.95)}, {"side": 0.1})
     assert rec["source"] != "post points"
-    hit, to = post_relabelling(pts, cls, rec)
-    assert to == F.POST and hit[:n1].mean() > 0.95 and hit[n2:n2 + len(wire)].mean() < 0.1
+    new = post_relabelling(pts, cls, rec)
+    assert (new[:n1] == F.POST).mean() > 0.95 and (new[n2:n3] == F.POST).mean() < 0.1
     # no pole measured: nothing changes
-    hit, _ = post_relabelling(pts, cls, {F.A_POLE_DISTANCE: float("nan")})
-    assert not hit.any()
+    assert np.array_equal(post_relabelling(pts, cls, {F.A_POLE_DISTANCE: float("nan")}), cls)
+
+
+def test_cane_points_on_the_post_become_post_canes_in_front_and_above_stay():
+    """Block matching gives a cane pixel in front of the post the post's disparity: the
+    cane's points land on the post's surface, labelled cane by the masks."""
+    from vinedata.clouds.pole import post_relabelling
+
+    rng = np.random.default_rng(4)
+    post = _post(0.0, 0.055, 3000, rng)
+    smeared = post[(post[:, 2] > 1.0) & (post[:, 2] < 1.2)]  # on the post's surface
+    z = rng.uniform(0.9, 1.3, 400)  # a cane hanging 4 cm in front of the post
+    front = np.c_[rng.normal(0.0, 0.003, 400), np.full(400, -0.095), z]
+    top = np.c_[rng.normal(0.0, 0.003, 200), np.zeros(200), rng.uniform(1.85, 2.0, 200)]
+    pts = np.concatenate([post, smeared, front, top])
+    cls = np.r_[np.full(len(post), F.POST), np.full(len(smeared) + 600, F.CANE)].astype(np.uint8)
+    rec = pole_distance(pts, cls, {"side": _rail(0.95)}, {"side": 0.1})
+    assert rec["source"] == "post points"
+    new = post_relabelling(pts, cls, rec)
+    a, b = len(post), len(post) + len(smeared)
+    assert (new[a:b] == F.POST).all()  # the smeared cane points
+    assert (new[b:b + 400] == F.CANE).all()  # the real cane in front of the post
+    assert (new[b + 400:] == F.CANE).all()  # and one above its top (the cylinder ends there)
+    assert (new[:a] == F.POST).all()

@@ -165,10 +165,9 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
     pole = pole_distance(out["points"], out["classes"], out["poses"],
                          {k: c.baseline_m for k, c in cams.items()})
     if p.relabel_post:
-        hit, to = post_relabelling(out["points"], out["classes"], pole)
-        out["classes"] = out["classes"].copy()
-        out["classes"][hit] = to
-        pole["relabelled_points"] = int(hit.sum())
+        fixed = post_relabelling(out["points"], out["classes"], pole)
+        pole["relabelled_points"] = int((fixed != out["classes"]).sum())
+        out["classes"] = fixed
         out["info"]["class_counts"] = class_counts(out["classes"])
     out["info"]["pole"] = pole
     out["info"]["seconds"] = {"points": round(t1 - t0, 3), "registration": round(t2 - t1, 3),

@@ -272,22 +272,30 @@ def pole_distance(points: np.ndarray, classes: np.ndarray, poses: Mapping[str, n
     else:
         (point, radius), how = silhouette_centre(post, along, across), "silhouette width and front depth"
     dist = np.abs((point - centres) @ across)
+    # the post's top above the axis point (the band of the fallback starts below the top)
+    top = float(np.max((post - point) @ up)) + (COLUMN_TOP_M[0] if source != "post points" else 0.0)
     return {**record, F.A_POLE_DISTANCE: float(dist.mean()), "n_post_points": int(len(post)),
             "source": source, "pair": pair, "axis_point": np.asarray(point).round(5).tolist(),
+            "top_m": round(top, 4),
             "axis_direction": up.round(5).tolist(), "post_radius_m": round(radius, 5),
             "centre": how}
 
 
 def post_cylinder(points: np.ndarray, record: dict, margin_m: float = 0.01) -> np.ndarray:
-    """Mask of the points within the fitted post's radius + `margin_m` of its axis (any
-    height): the post as geometry found it, for relabelling where the masks missed it."""
+    """Mask of the points within the fitted post's radius + `margin_m` of its axis, up to
+    `margin_m` above its top (`top_m` along the axis from `axis_point`; records without it:
+    any height): the post as geometry found it."""
     if not np.isfinite(record.get(F.A_POLE_DISTANCE, np.nan)) or "axis_point" not in record:
         return np.zeros(len(points), bool)
     a = np.asarray(record["axis_point"], np.float64)
     d = np.asarray(record["axis_direction"], np.float64)
     q = np.asarray(points, np.float64) - a
-    radial = np.linalg.norm(q - np.outer(q @ d, d), axis=1)
-    return radial <= float(record["post_radius_m"]) + margin_m
+    along = q @ d
+    radial = np.linalg.norm(q - np.outer(along, d), axis=1)
+    inside = radial <= float(record["post_radius_m"]) + margin_m
+    if "top_m" in record:
+        inside &= along <= float(record["top_m"]) + margin_m
+    return inside
 
 
 def off_post(points: np.ndarray, record: dict, reach_m: float = OLD_WOOD_REACH_M,
@@ -303,20 +311,28 @@ def off_post(points: np.ndarray, record: dict, reach_m: float = OLD_WOOD_REACH_M
     return ~post_cylinder(points, record, margin_m) & (horizontal <= reach_m)
 
 
-def post_relabelling(points: np.ndarray, classes: np.ndarray, record: dict
-                     ) -> tuple[np.ndarray, int]:
-    """The points whose class the measured post corrects, and their new class.
+def post_relabelling(points: np.ndarray, classes: np.ndarray, record: dict) -> np.ndarray:
+    """The classes with what the measured post corrects (a new array; no pole: a copy).
 
-    Where the masks missed the post (the record's post came from the tallest column), the
-    cordon points inside the post's cylinder become post, so they stay out of the skeleton
-    input. Where the post came from post points, the post points off it but near it
-    (`off_post`: the trunk, the cordon along the wire, which masks at `full` call post)
-    become cordon, so they reach it. No pole measured: nothing.
+    - Cane and cordon points inside the fitted post or within 1 cm of its surface
+      (`post_cylinder`) become post. A cane pixel in front of the post takes the post's
+      disparity in block matching (the post is textured, the cane a few pixels wide), and
+      predicted masks call parts of the post cordon, or miss the post altogether: either
+      way those points lie on the post, not on wood (on 12 `small` scans of the realistic
+      path, 80-86 % of the ones within 5 mm of its surface lie more than 1 cm from any true
+      wood surface), and they would put a skeleton along the post.
+    - Where the post came from post points, the post points off it but near it
+      (`off_post`: the trunk, the cordon along the wire, which masks at `full` call post)
+      become cordon, so they reach the skeleton.
     """
-    classes = np.asarray(classes)
-    if record.get("source", "post points") != "post points":
-        return post_cylinder(points, record) & (classes == F.CORDON), F.POST
-    return off_post(points, record) & (classes == F.POST), F.CORDON
+    classes = np.array(classes, copy=True)
+    if not np.isfinite(record.get(F.A_POLE_DISTANCE, np.nan)) or "axis_point" not in record:
+        return classes
+    on_post = post_cylinder(points, record) & ((classes == F.CANE) | (classes == F.CORDON))
+    if record.get("source", "post points") == "post points":
+        classes[off_post(points, record) & (classes == F.POST)] = F.CORDON
+    classes[on_post] = F.POST
+    return classes
 
 
 __all__ = ["MIN_POST_POINTS", "OLD_WOOD_REACH_M", "off_post", "post_relabelling", "Z_UP", "carriage_centres", "central_post", "circle_centre", "post_column",
