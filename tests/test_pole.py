@@ -202,8 +202,8 @@ def test_cane_points_on_the_post_become_post_canes_in_front_and_above_stay():
     rng = np.random.default_rng(4)
     post = _post(0.0, 0.055, 3000, rng)
     smeared = post[(post[:, 2] > 1.0) & (post[:, 2] < 1.2)]  # on the post's surface
-    z = rng.uniform(0.9, 1.3, 400)  # a cane hanging 4 cm in front of the post
-    front = np.c_[rng.normal(0.0, 0.003, 400), np.full(400, -0.095), z]
+    z = rng.uniform(0.9, 1.3, 400)  # the front of a cane hanging against the post: 8 mm out
+    front = np.c_[rng.normal(0.0, 0.003, 400), np.full(400, -0.063), z]
     top = np.c_[rng.normal(0.0, 0.003, 200), np.zeros(200), rng.uniform(1.85, 2.0, 200)]
     pts = np.concatenate([post, smeared, front, top])
     cls = np.r_[np.full(len(post), F.POST), np.full(len(smeared) + 600, F.CANE)].astype(np.uint8)
@@ -215,3 +215,6 @@ def test_cane_points_on_the_post_become_post_canes_in_front_and_above_stay():
     assert (new[b:b + 400] == F.CANE).all()  # the real cane in front of the post
     assert (new[b + 400:] == F.CANE).all()  # and one above its top (the cylinder ends there)
     assert (new[:a] == F.POST).all()
+    # cordon there (masks that call the post's edge cordon) is taken up to 1 cm out
+    cls[b:b + 400] = F.CORDON
+    assert (post_relabelling(pts, cls, rec)[b:b + 400] == F.POST).all()

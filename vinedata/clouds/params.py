@@ -34,8 +34,8 @@ class CloudParams:
     free_space_tolerance: float = 0.015  # in front by more than this share of the depth
     multiview_average: bool = True  # plant points moved to the mean of the other images'
     # agreeing observations of them (vinedata.clouds.consistency.multiview_average)
-    relabel_post: bool = True  # cane and cordon points on the post found by geometry
-    # (vinedata.clouds.pole.post_cylinder: within 1 cm of its surface, up to its top) become
+    relabel_post: bool = True  # cordon and cane points on the post found by geometry
+    # (vinedata.clouds.pole.post_cylinder: within 1 cm / 5 mm of its surface, up to its top) become
     # post; where the masks label old wood beside the post post, those points
     # (pole.off_post) become cordon (vinedata.clouds.pole.post_relabelling)
     fragment_min_points: int = 50  # drop isolated plant pieces of fewer points (0: keep all)

@@ -311,16 +311,23 @@ def off_post(points: np.ndarray, record: dict, reach_m: float = OLD_WOOD_REACH_M
     return ~post_cylinder(points, record, margin_m) & (horizontal <= reach_m)
 
 
+CANE_ON_POST_M = 0.005  # cane points this near the post's surface lie on it (a cane's own
+# points in front of the post stand out by up to its diameter, 5-10 mm)
+
+
 def post_relabelling(points: np.ndarray, classes: np.ndarray, record: dict) -> np.ndarray:
     """The classes with what the measured post corrects (a new array; no pole: a copy).
 
-    - Cane and cordon points inside the fitted post or within 1 cm of its surface
-      (`post_cylinder`) become post. A cane pixel in front of the post takes the post's
-      disparity in block matching (the post is textured, the cane a few pixels wide), and
-      predicted masks call parts of the post cordon, or miss the post altogether: either
-      way those points lie on the post, not on wood (on 12 `small` scans of the realistic
-      path, 80-86 % of the ones within 5 mm of its surface lie more than 1 cm from any true
-      wood surface), and they would put a skeleton along the post.
+    - Cordon points inside the fitted post or within 1 cm of its surface, up to its top
+      (`post_cylinder`), and cane points within `CANE_ON_POST_M` (5 mm) of it become post.
+      A cane pixel in front of the post takes the post's disparity in block matching (the
+      post is textured, the cane a few pixels wide), and predicted masks call parts of the
+      post cordon, or miss the post altogether: either way those points lie on the post,
+      not on wood (on 12 `small` scans of the realistic path, 80-86 % of the cane and
+      cordon points within 5 mm of its surface lie more than 1 cm from any true wood
+      surface), and they would put a skeleton along the post. A real cane hanging against
+      the post stands out by its diameter, hence the smaller margin for canes (1 cm cost
+      cane instances: cane F1 0.760 -> 0.748 on those scans, 0.757 with 5 mm).
     - Where the post came from post points, the post points off it but near it
       (`off_post`: the trunk, the cordon along the wire, which masks at `full` call post)
       become cordon, so they reach the skeleton.
@@ -328,7 +335,8 @@ def post_relabelling(points: np.ndarray, classes: np.ndarray, record: dict) -> n
     classes = np.array(classes, copy=True)
     if not np.isfinite(record.get(F.A_POLE_DISTANCE, np.nan)) or "axis_point" not in record:
         return classes
-    on_post = post_cylinder(points, record) & ((classes == F.CANE) | (classes == F.CORDON))
+    on_post = (post_cylinder(points, record) & (classes == F.CORDON)) | (
+        post_cylinder(points, record, CANE_ON_POST_M) & (classes == F.CANE))
     if record.get("source", "post points") == "post points":
         classes[off_post(points, record) & (classes == F.POST)] = F.CORDON
     classes[on_post] = F.POST
