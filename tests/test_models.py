@@ -81,11 +81,20 @@ def test_init_weights_starts_from_a_checkpoints_network(tmp_path):
     path = tmp_path / "a.ckpt"
     torch.save({"state_dict": src.state_dict(), "hyper_parameters": dict(src.hparams)}, path)
     m = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 4}, init_weights=str(path))
+    m.on_fit_start()  # what a run's start does (no checkpoint to restore)
     assert all(torch.equal(a, b) for a, b in zip(m.net.state_dict().values(),
                                                  src.net.state_dict().values()))
     shipped = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 5}, init_weights="unet-synth")
+    shipped.on_fit_start()
     fresh = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 5})
     assert not torch.equal(shipped.net.state_dict()[next(iter(fresh.net.state_dict()))],
                            fresh.net.state_dict()[next(iter(fresh.net.state_dict()))])
+    # once: a later run of the same module (test after fit) keeps the weights it has
+    with torch.no_grad():
+        next(m.net.parameters()).add_(1.0)
+    m.on_test_start()
+    assert not torch.equal(next(m.net.parameters()), next(src.net.parameters()))
     with pytest.raises(ValueError, match="does not match"):
-        SegModule(arch="fcn", init_weights=str(path))
+        SegModule(arch="fcn", init_weights=str(path)).on_fit_start()
+    with pytest.raises(VineError, match="no such checkpoint"):
+        SegModule(arch="unet", init_weights=str(tmp_path / "gone.ckpt")).on_fit_start()

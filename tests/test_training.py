@@ -585,11 +585,20 @@ def test_a_fine_tuned_checkpoint_loads_without_the_file_it_started_from(tiny4, f
     ck["hyper_parameters"]["init_weights"] = gone
     tuned = tmp_path / "tuned.ckpt"
     torch.save(ck, tuned)
-    assert load_model(tuned).hparams.init_weights is None
+    model = load_model(tuned)  # the gone file is never opened ...
+    sd = {k: v.float() for k, v in ck["state_dict"].items()}
+    assert model.weights_set and all(torch.equal(v, sd[k]) for k, v in model.state_dict().items()
+                                     if k in sd)  # ... the checkpoint's weights are kept
+    model.on_test_start()  # a run of the loaded model starts
+    assert all(torch.equal(v, sd[k]) for k, v in model.state_dict().items() if k in sd)
     out = tmp_path / "masks.h5"
     assert main(["predict", "--ckpt_path", str(tuned), "--data.path", str(tiny4), "--out", str(out),
                  "--data.predict_scans", "[scan001]", "--trainer.enable_progress_bar", "false"]) == 0
     assert masks_scan_ids(out) == ["scan001"]
+    # resuming the fine-tuning run elsewhere: the checkpoint's weights, not the gone file
+    assert main(fit_args(tiny4, tmp_path, epochs=3, name="resumed") + ["--ckpt_path", str(tuned)]) == 0
+    assert torch.load(tmp_path / "resumed/version_0/checkpoints/last.ckpt",
+                      weights_only=False)["epoch"] == 2
     shipped = torch.load(export_checkpoint(tuned, tmp_path / "ship.ckpt"), weights_only=False)
     assert shipped["hyper_parameters"]["init_weights"] is None
     assert shipped["vineskel_card"]["init_weights"] == gone

@@ -18,6 +18,7 @@ counting it as 0 would punish a model for a class the test images simply do not 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import lightning as L
 import torch
@@ -26,6 +27,7 @@ import torch.nn.functional as Fn
 from torchmetrics.classification import MulticlassStatScores
 
 from vinedata import format as F
+from vinedata.errors import VineError
 
 from training.models import create_model
 
@@ -132,8 +134,6 @@ class SegModule(L.LightningModule):
                  focal_gamma: float = 2.0, input_scale: float = 0.5,
                  class_names: list[str] | None = None, init_weights: str | None = None):
         super().__init__()
-        from vinedata.errors import VineError
-
         if loss not in LOSSES:
             raise VineError(f"unknown loss {loss!r}; choose from {', '.join(LOSSES)}")
         if isinstance(class_weights, str) and class_weights != AUTO_WEIGHTS:
@@ -154,8 +154,10 @@ class SegModule(L.LightningModule):
         # (oneDNN), the same numbers; the state dict does not change
         self.net = create_model(arch, num_classes, **(arch_kwargs or {})).to(
             memory_format=torch.channels_last)
-        if init_weights:
-            self._load_initial(init_weights)
+        # init_weights is read when a run starts (`on_fit_start`, ...), never when a checkpoint is
+        # loaded: a checkpoint's own weights replace initial ones, and the file it started
+        # from is a path on the machine it was trained on (`weights_set` says it is done)
+        self.weights_set = False
         self.stride = int(getattr(self.net, "stride", 32))
         self.class_names = list(class_names or (F.CLASSES if num_classes == len(F.CLASSES)
                                                 else [f"class{i}" for i in range(num_classes)]))
@@ -179,11 +181,23 @@ class SegModule(L.LightningModule):
         self.int8_observers: dict | None = None
         self.__dict__["_int8_net"] = None
 
-    def _load_initial(self, name: str) -> None:
+    def load_initial_weights(self) -> None:
+        """The network weights of `init_weights` (a path or a shipped name), once: at the
+        start of the first run of a module not restored from a checkpoint (strategies that
+        restore after `on_fit_start`, FSDP and DeepSpeed, still read it first)."""
         from training.shipped import resolve_checkpoint
 
+        name = self.hparams.init_weights
+        if self.weights_set or not name:
+            return
         path = resolve_checkpoint(name)
-        ck = torch.load(path, map_location="cpu", weights_only=False)
+        if not Path(path).is_file():
+            raise VineError(f"init_weights {name}: no such checkpoint")
+        try:
+            ck = torch.load(path, map_location="cpu", weights_only=False)
+        except Exception as e:  # corrupt, truncated or foreign files fail in many ways
+            raise VineError(f"init_weights {name}: not a readable checkpoint "
+                            f"({type(e).__name__})") from None
         sd = {k.removeprefix("net."): v.float() for k, v in ck.get("state_dict", {}).items()
               if k.startswith("net.")}
         missing, unexpected = self.net.load_state_dict(sd, strict=False)
@@ -191,6 +205,7 @@ class SegModule(L.LightningModule):
             raise ValueError(f"init_weights {name}: its network does not match this "
                              f"{self.hparams.arch} ({len(missing)} missing, {len(unexpected)} "
                              f"unexpected tensors)")
+        self.weights_set = True
 
     # -- the network --------------------------------------------------------------------------
     def network_input(self, image: torch.Tensor) -> torch.Tensor:
@@ -267,18 +282,29 @@ class SegModule(L.LightningModule):
 
         self.int8_observers = checkpoint.get(OBSERVERS_KEY)
         self.train_image_width = checkpoint.get(TRAIN_WIDTH_KEY)
+        self.weights_set = True  # the checkpoint's weights, not init_weights
         self.__dict__["_int8_net"] = None
 
+    # A run's start hooks come after the Trainer restored a --ckpt_path checkpoint (which
+    # sets `weights_set`): only a run without one starts from init_weights.
     def on_predict_start(self) -> None:
+        self.load_initial_weights()
         self.use_int8()
 
+    def on_test_start(self) -> None:
+        self.load_initial_weights()
+
+    def on_validation_start(self) -> None:
+        self.load_initial_weights()
+
     def on_fit_start(self) -> None:
+        self.load_initial_weights()
         # training changes the weights the observers were calibrated on: a checkpoint of
         # this fit is float until it is quantized again; it records the training images'
         # width for predict's "auto" scale
         self.int8_observers = None
         self.__dict__["_int8_net"] = None
-        dm = self.trainer.datamodule if self.trainer is not None else None
+        dm = self._trainer.datamodule if self._trainer is not None else None
         if dm is not None and hasattr(dm, "image_width"):
             self.train_image_width = dm.image_width()
 

@@ -148,9 +148,7 @@ def load_model(ckpt_path: str | os.PathLike, int8: bool = True):
     ckpt_path = resolve_checkpoint(ckpt_path)
     check_checkpoint(ckpt_path)  # one line for a missing, corrupt or foreign file
     try:
-        # the checkpoint's own weights replace any init_weights: never open that file
-        model = SegModule.load_from_checkpoint(str(ckpt_path), map_location="cpu",
-                                               init_weights=None)
+        model = SegModule.load_from_checkpoint(str(ckpt_path), map_location="cpu")
     except (RuntimeError, KeyError, EOFError, OSError) as e:
         raise VineError(f"{ckpt_path}: not a readable segmentation checkpoint: {e}") from None
     model.int8 = bool(int8)

@@ -50,12 +50,6 @@ def base_cli():
             # Two CPU threads by default: the machines this runs on are shared (set
             # VINE_TORCH_THREADS to change it); GPUs are unaffected.
             torch.set_num_threads(int(os.environ.get("VINE_TORCH_THREADS", "2")))
-            # With --ckpt_path the checkpoint's weights replace the model's initial ones, and
-            # its hyper-parameters (merged into the config) may name the file a fine-tuning
-            # started from, on another machine: do not open it.
-            sub = self.config.get(self.subcommand) if self.subcommand else self.config
-            if sub is not None and sub.get("ckpt_path") and sub.get("model.init_weights"):
-                sub["model.init_weights"] = None
 
         def after_fit(self) -> None:
             """Say where the checkpoints went (stderr, like every progress line)."""

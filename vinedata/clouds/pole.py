@@ -281,34 +281,42 @@ def pole_distance(points: np.ndarray, classes: np.ndarray, poses: Mapping[str, n
             "centre": how}
 
 
-def post_cylinder(points: np.ndarray, record: dict, margin_m: float = 0.01) -> np.ndarray:
-    """Mask of the points within the fitted post's radius + `margin_m` of its axis, up to
-    `margin_m` above its top (`top_m` along the axis from `axis_point`; records without it:
-    any height): the post as geometry found it."""
+def post_offsets(points: np.ndarray, record: dict) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per point, (distance out from the fitted post's surface, height above its top along
+    the axis; 0 for records without `top_m`), or None when no pole was measured."""
     if not np.isfinite(record.get(F.A_POLE_DISTANCE, np.nan)) or "axis_point" not in record:
-        return np.zeros(len(points), bool)
+        return None
     a = np.asarray(record["axis_point"], np.float64)
     d = np.asarray(record["axis_direction"], np.float64)
     q = np.asarray(points, np.float64) - a
     along = q @ d
     radial = np.linalg.norm(q - np.outer(along, d), axis=1)
-    inside = radial <= float(record["post_radius_m"]) + margin_m
-    if "top_m" in record:
-        inside &= along <= float(record["top_m"]) + margin_m
-    return inside
+    above = along - float(record["top_m"]) if "top_m" in record else np.zeros(len(q))
+    return radial - float(record["post_radius_m"]), above
+
+
+def post_cylinder(points: np.ndarray, record: dict, margin_m: float = 0.01) -> np.ndarray:
+    """Mask of the points within `margin_m` of the fitted post's surface or inside it, up to
+    `margin_m` above its top (`top_m` along the axis from `axis_point`; records without it:
+    any height): the post as geometry found it."""
+    off = post_offsets(points, record)
+    if off is None:
+        return np.zeros(len(points), bool)
+    out, above = off
+    return (out <= margin_m) & (above <= margin_m)
 
 
 def off_post(points: np.ndarray, record: dict, reach_m: float = OLD_WOOD_REACH_M,
              margin_m: float = 0.01) -> np.ndarray:
-    """Mask of the points outside the fitted post (radius + `margin_m` from its axis) but
-    within `reach_m` of the axis horizontally: where masks label the trunk or cordon beside
-    the post as post, these are that old wood (a neighbour's post stands farther away)."""
-    if not np.isfinite(record.get(F.A_POLE_DISTANCE, np.nan)) or "axis_point" not in record:
+    """Mask of the points outside the fitted post (`post_cylinder` with `margin_m`) but
+    within `reach_m` of its axis: where masks label the trunk or cordon beside the post as
+    post, these are that old wood (a neighbour's post stands farther away)."""
+    off = post_offsets(points, record)
+    if off is None:
         return np.zeros(len(points), bool)
-    a = np.asarray(record["axis_point"], np.float64)
-    q = np.asarray(points, np.float64) - a
-    horizontal = np.linalg.norm(q[:, :2], axis=1)
-    return ~post_cylinder(points, record, margin_m) & (horizontal <= reach_m)
+    out, above = off
+    inside = (out <= margin_m) & (above <= margin_m)
+    return ~inside & (out + float(record["post_radius_m"]) <= reach_m)
 
 
 CANE_ON_POST_M = 0.005  # cane points this near the post's surface lie on it (a cane's own
@@ -333,16 +341,18 @@ def post_relabelling(points: np.ndarray, classes: np.ndarray, record: dict) -> n
       become cordon, so they reach the skeleton.
     """
     classes = np.array(classes, copy=True)
-    if not np.isfinite(record.get(F.A_POLE_DISTANCE, np.nan)) or "axis_point" not in record:
+    off = post_offsets(points, record)
+    if off is None:
         return classes
-    on_post = (post_cylinder(points, record) & (classes == F.CORDON)) | (
-        post_cylinder(points, record, CANE_ON_POST_M) & (classes == F.CANE))
+    out, above = off
+    margin = np.select([classes == F.CORDON, classes == F.CANE], [0.01, CANE_ON_POST_M], -np.inf)
+    on_post = (out <= margin) & (above <= margin)
     if record.get("source", "post points") == "post points":
         classes[off_post(points, record) & (classes == F.POST)] = F.CORDON
     classes[on_post] = F.POST
     return classes
 
 
-__all__ = ["MIN_POST_POINTS", "OLD_WOOD_REACH_M", "off_post", "post_relabelling", "Z_UP", "carriage_centres", "central_post", "circle_centre", "post_column",
+__all__ = ["MIN_POST_POINTS", "OLD_WOOD_REACH_M", "off_post", "post_offsets", "post_relabelling", "Z_UP", "carriage_centres", "central_post", "circle_centre", "post_column",
            "fit_circle", "pole_distance", "post_axis", "post_cylinder", "silhouette_centre",
            "tallest_column"]
