@@ -47,6 +47,24 @@ def test_output_keeps_size_of_any_input(name):
     assert out.shape == (1, 6, 50, 70)
 
 
+def test_unet_top_width_widens_only_the_last_expanding_block():
+    from training.models.unet import UNet
+
+    plain, wide = UNet(6, base=8, depth=2), UNet(6, base=8, depth=2, top_width=16)
+    assert plain.head.in_channels == 8 and wide.head.in_channels == 16
+    assert wide.up[-1][0].out_channels == 16 and wide.up[-1][0].in_channels == 16 + 8
+    assert [b[0].out_channels for b in wide.up[:-1]] == [b[0].out_channels for b in plain.up[:-1]]
+    # 3x3 convs 24->16 and 16->16 with their batch norms, head 16->6, against 24->8, 8->8, 8->6
+    extra = (24 * 16 * 9 + 16 * 16 * 9 + 2 * 2 * 16 + 16 * 6 + 6) \
+        - (24 * 8 * 9 + 8 * 8 * 9 + 2 * 2 * 8 + 8 * 6 + 6)
+    count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    assert count(wide) - count(plain) == extra
+    with torch.no_grad():
+        assert wide.eval()(torch.zeros(1, 3, 36, 44)).shape == (1, 6, 36, 44)
+    with pytest.raises(ValueError, match="top_width"):
+        UNet(6, base=8, top_width=-1)
+
+
 @pytest.mark.parametrize("name", MODELS)
 def test_drives_loss_near_zero_on_two_images(name):
     """Overfitting two images is the smallest proof that gradients reach every layer."""
@@ -84,9 +102,10 @@ def test_init_weights_starts_from_a_checkpoints_network(tmp_path):
     m.on_fit_start()  # what a run's start does (no checkpoint to restore)
     assert all(torch.equal(a, b) for a, b in zip(m.net.state_dict().values(),
                                                  src.net.state_dict().values()))
-    shipped = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 5}, init_weights="unet-synth")
+    top = {"base": 8, "depth": 5, "top_width": 16}  # the shipped network
+    shipped = SegModule(arch="unet", arch_kwargs=top, init_weights="unet-synth")
     shipped.on_fit_start()
-    fresh = SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 5})
+    fresh = SegModule(arch="unet", arch_kwargs=top)
     assert not torch.equal(shipped.net.state_dict()[next(iter(fresh.net.state_dict()))],
                            fresh.net.state_dict()[next(iter(fresh.net.state_dict()))])
     # once: a later run of the same module (test after fit) keeps the weights it has
@@ -96,5 +115,8 @@ def test_init_weights_starts_from_a_checkpoints_network(tmp_path):
     assert not torch.equal(next(m.net.parameters()), next(src.net.parameters()))
     with pytest.raises(ValueError, match="does not match"):
         SegModule(arch="fcn", init_weights=str(path)).on_fit_start()
+    with pytest.raises(ValueError, match=r"does not match this unet: .* \(other arch_kwargs\?\)"):
+        SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 5},
+                  init_weights="unet-synth").on_fit_start()
     with pytest.raises(VineError, match="no such checkpoint"):
         SegModule(arch="unet", init_weights=str(tmp_path / "gone.ckpt")).on_fit_start()

@@ -131,6 +131,26 @@ def test_vigor_sets_canes_and_weight():
     assert 0.1 < density * vols[0.1] and density * vols[0.9] < 3.5
 
 
+def test_sign_rate_sets_the_share_of_signs_and_nothing_else():
+    from vinedata import format as F
+
+    def scene(i, rate):
+        return build_scene(np.random.default_rng([11, i]), step=0.03, sign_rate=rate)
+
+    def signs(sc):
+        return sum(p.label == F.SIGN for p in sc.props)
+
+    assert [signs(scene(i, 1.0)) for i in range(6)] == [1] * 6
+    assert [signs(scene(i, 0.0)) for i in range(6)] == [0] * 6
+    # one draw either way: a vine without a sign at the default rate is the same vine at 0
+    plain = [i for i in range(12) if not scene(i, 0.3).params["has_sign"]]
+    assert plain
+    for i in plain[:3]:
+        a, b = scene(i, 0.3), scene(i, 0.0)
+        assert a.params == b.params and len(a.tubes) == len(b.tubes)
+        assert all(np.array_equal(t.points, u.points) for t, u in zip(a.tubes, b.tubes))
+
+
 def test_volume_of_a_cone_chain():
     from vinedata.synth.growth import Tube
 
@@ -308,6 +328,8 @@ def test_bad_arguments(tmp_path):
         synthesize(tmp_path / "x.h5", 0, 0, preset="test")
     with pytest.raises(VineError, match="unknown synth parameter"):
         synthesize(tmp_path / "x.h5", 1, 0, preset="test", colour="red")
+    with pytest.raises(VineError, match="sign_rate must be in"):
+        synthesize(tmp_path / "x.h5", 1, 0, preset="test", sign_rate=1.5)
     with pytest.raises(VineError, match="does not exist"):
         synthesize(tmp_path / "nowhere" / "x.h5", 1, 0, preset="test")
     assert not (tmp_path / "x.h5").exists()

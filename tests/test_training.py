@@ -209,6 +209,27 @@ def test_split_is_seeded_70_20_10_and_disjoint():
         split_images(refs[:2])
 
 
+def test_validation_images_come_in_a_spread_order_so_a_limit_covers_every_scan(tmp_path):
+    """`--trainer.limit_val_batches N` takes the first N images: in split order, scan by scan,
+    those were the first validation scan's only."""
+    from training.data import VineDataModule
+    from vinedata.testing import write_tiny_dataset
+
+    path = write_tiny_dataset(tmp_path / "six.h5", n_scans=6)
+    dm = VineDataModule(path, scale=1.0, split=[0.34, 0.33, 0.33], split_by="scan",
+                        num_workers=0)
+    dm.setup("fit")
+    val = dm.sets["val"].ds.refs
+    scans = {r.scan_id for r in val}
+    assert len(scans) == 2
+    in_split_order = {r.scan_id for r in val[:len(val) // 2]}
+    assert len(in_split_order) == 1  # the failure this order fixes
+    served = [b["ref"][0] for b in dm.val_dataloader()]
+    assert sorted(map(str, served)) == sorted(map(str, val))  # each image once
+    assert {str(r).split("/")[0] for r in served[:len(served) // 2]} == scans
+    assert served == [b["ref"][0] for b in dm.val_dataloader()]  # seeded
+
+
 # -- augmentation ------------------------------------------------------------------------------
 
 def test_geometric_moves_image_and_mask_together_photometric_only_the_image():
@@ -623,11 +644,18 @@ def test_exported_float16_checkpoint_predicts_like_the_original(tiny4, fitted, t
     assert torch.load(dst, weights_only=False)[TRAIN_WIDTH_KEY] == 40 == b.train_image_width
     with pytest.raises(VineError, match="exists"):
         export_checkpoint(src, dst)
+    before = dst.read_bytes()
+    r = subprocess.run([sys.executable, "-m", "training.export", str(src), str(dst)],
+                       capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.strip().splitlines() == [
+        f"python -m training.export: error: {dst} exists; pass --overwrite to replace it"]
+    assert dst.read_bytes() == before
 
 
 # -- shipped checkpoint and configs, the command layer ----------------------------------------
 
-SHIPPED_SHA256 = "5fcbccc3ae6b3d28b9e35e5d3f562517f7d513dc628bc394c92b8644c9494d5f"
+SHIPPED_SHA256 = "bf4fd459122d3d68880736d21bbb8fd38eeb647c7c1afc2ca0bb78b0d6bf25e4"
 
 
 def test_shipped_checkpoint_and_configs_are_found_by_name_inside_the_package(tmp_path, monkeypatch):

@@ -22,7 +22,7 @@ import lightning as L
 import numpy as np
 import torch
 import torch.nn.functional as Fn
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, Subset
 
 from vinedata import format as F
 from vinedata.errors import VineError
@@ -263,7 +263,15 @@ class VineDataModule(L.LightningDataModule):
     def val_dataloader(self) -> DataLoader:
         if self.sets["val"] is None:
             raise VineError(f"{self.path}: the split has no validation images")
-        return self._loader(self.sets["val"], 1, False)
+        return self._loader(Subset(self.sets["val"], self.val_order()), 1, False)
+
+    def val_order(self) -> list[int]:
+        """The validation images in a seeded spread order: a `--trainer.limit_val_batches N`
+        validates on N images from every validation scan. (In split order, scan by scan,
+        the shipped configs' 20 batches were the first scan and a half of five, and no
+        sign pixel among them.)"""
+        n = len(self.sets["val"])
+        return np.random.default_rng([int(self.seed), 0x7A1]).permutation(n).tolist()
 
     def test_dataloader(self) -> DataLoader:
         if self.sets["test"] is None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 
 import torch
@@ -50,16 +51,21 @@ def export_checkpoint(src: str | os.PathLike, dst: str | os.PathLike, half: bool
     return Path(dst)
 
 
-def main() -> None:
+def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     p.add_argument("src")
     p.add_argument("dst")
     p.add_argument("--float32", action="store_true")
     p.add_argument("--overwrite", action="store_true")
     a = p.parse_args()
-    path = export_checkpoint(a.src, a.dst, half=not a.float32, overwrite=a.overwrite)
+    try:
+        path = export_checkpoint(a.src, a.dst, half=not a.float32, overwrite=a.overwrite)
+    except VineError as e:  # one line, like every vine command (it was a traceback)
+        print(f"python -m training.export: error: {e}", file=sys.stderr)
+        return 2
     print(f"{path}: {path.stat().st_size / 1e6:.2f} MB")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

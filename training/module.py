@@ -200,6 +200,12 @@ class SegModule(L.LightningModule):
                             f"({type(e).__name__})") from None
         sd = {k.removeprefix("net."): v.float() for k, v in ck.get("state_dict", {}).items()
               if k.startswith("net.")}
+        own = self.net.state_dict()
+        wrong = [k for k, v in sd.items() if k in own and own[k].shape != v.shape]
+        if wrong:  # same architecture, other widths (load_state_dict would raise a RuntimeError)
+            raise ValueError(f"init_weights {name}: its network does not match this "
+                             f"{self.hparams.arch}: {wrong[0]} is {tuple(sd[wrong[0]].shape)}, "
+                             f"here {tuple(own[wrong[0]].shape)} (other arch_kwargs?)")
         missing, unexpected = self.net.load_state_dict(sd, strict=False)
         if missing or unexpected or not sd:
             raise ValueError(f"init_weights {name}: its network does not match this "

@@ -11,7 +11,7 @@ trainer:
   devices: 1
   max_epochs: 10
   gradient_clip_val: 1.0
-  limit_val_batches: 20
+  limit_val_batches: 1.0
   check_val_every_n_epoch: 2
   log_every_n_steps: 10
   default_root_dir: runs
@@ -23,7 +23,7 @@ trainer:
 model:
   arch: unet
   num_classes: 6
-  arch_kwargs: {base: 8, depth: 5}
+  arch_kwargs: {base: 8, depth: 5, top_width: 16}
   loss: ce+dice
   class_weights: [1.0, 1.0, 1.0, 1.0, 5.0, 5.0]
   lr: 0.0005

@@ -24,14 +24,21 @@ def double_conv(cin: int, cout: int) -> nn.Sequential:
 
 
 class UNet(nn.Module):
-    def __init__(self, num_classes: int, in_channels: int = 3, base: int = 16, depth: int = 4):
+    def __init__(self, num_classes: int, in_channels: int = 3, base: int = 16, depth: int = 4,
+                 top_width: int | None = None):
+        """`top_width`: channels of the last expanding block, the features the 1x1 head
+        classifies (default `base`). At base 8 the six classes share eight channels, two or
+        three of them dead after training, and the rarest classes (leaf, sign) got none."""
         super().__init__()
         widths = [base * 2 ** i for i in range(depth + 1)]
+        top = int(top_width or base)
+        if top < 1:
+            raise ValueError(f"top_width must be a positive channel count, got {top_width}")
         self.down = nn.ModuleList([double_conv(in_channels, widths[0])])
         self.down.extend(double_conv(widths[i], widths[i + 1]) for i in range(depth))
-        self.up = nn.ModuleList(double_conv(widths[i + 1] + widths[i], widths[i])
+        self.up = nn.ModuleList(double_conv(widths[i + 1] + widths[i], top if i == 0 else widths[i])
                                 for i in reversed(range(depth)))
-        self.head = nn.Conv2d(widths[0], num_classes, 1)
+        self.head = nn.Conv2d(top, num_classes, 1)
         self.stride = 2 ** depth
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

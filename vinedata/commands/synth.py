@@ -1,5 +1,5 @@
 """`vine data synth OUT.h5 --scans N --seed S [--preset small|full|test]
-[--weights field|volume] [--workers K]`."""
+[--weights field|volume] [--sign-rate P] [--workers K]`."""
 
 from __future__ import annotations
 
@@ -22,6 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "per-vine density, canes weighed with the wrong vine, scale noise) or "
                         "volume (every one-year cane x one density + scale noise; generator "
                         "version 2); dataset_cards/vine-synth.md")
+    p.add_argument("--sign-rate", type=float, default=0.3, metavar="P",
+                   help="share of vines with a row sign on the post (default 0.3); a "
+                        "segmentation training set may want more of the rarest class")
     add_workers(p)
     p.add_argument("--labelled-fraction", type=float, default=1.0,
                    help="fraction of images carrying labels (the real release: 91 of its "
@@ -41,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out = synthesize(args.out, args.scans, args.seed, preset=args.preset, workers=args.workers,
                      overwrite=args.overwrite, labelled_fraction=args.labelled_fraction,
-                     progress=True, weight_model=args.weights)
+                     progress=True, weight_model=args.weights, sign_rate=args.sign_rate)
     dt = time.perf_counter() - t0
     if args.json:
         print_json({"out": str(out), "scans": args.scans, "seed": args.seed,

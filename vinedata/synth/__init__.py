@@ -46,6 +46,7 @@ COMMON = dict(
     misassign_prob=0.15,  # a cane crossing into the other vine's space weighed with it
     polygon_epsilon_px=0.5,  # annotators' outlines are slightly simplified
     vigor=None,  # None: drawn per vine from Beta(2, 2)
+    sign_rate=0.3,  # share of vines with a row sign on the post (a segmentation class)
 )
 
 
@@ -119,7 +120,7 @@ def generate_scan(index: int, seed: int, preset: str = "small",
 
     p = preset_params(preset, **overrides)
     rng = scan_rng(seed, index)
-    vs = build_scene(rng, step=p["step_m"], vigor=p["vigor"])
+    vs = build_scene(rng, step=p["step_m"], vigor=p["vigor"], sign_rate=p["sign_rate"])
     cams = rig(rng, p["width"], p["height"])
     rc = build_raycaster(vs, p["tube_sides"])
     flags = np.ones(2 * F.N_POSITIONS, bool) if labelled is None else np.asarray(labelled, bool)

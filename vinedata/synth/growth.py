@@ -332,8 +332,11 @@ def quad_prop(corners: np.ndarray, label: int, albedo: np.ndarray) -> Prop:
     return Prop(np.asarray(corners, float), np.array([[0, 1, 2], [0, 2, 3]]), label, 0, albedo)
 
 
-def build_scene(rng: np.random.Generator, step: float = 0.02, vigor: float | None = None) -> VineScene:
-    """One vine, halves of its two neighbours, the trellis, ground and the next row."""
+def build_scene(rng: np.random.Generator, step: float = 0.02, vigor: float | None = None,
+                sign_rate: float = 0.3) -> VineScene:
+    """One vine, halves of its two neighbours, the trellis, ground and the next row; a row
+    sign on the post with probability `sign_rate` (one draw either way, so the rate changes
+    nothing else of a vine without a sign)."""
     vigor = float(rng.beta(2.0, 2.0) if vigor is None else vigor)
     cordon_h = rng.uniform(1.6, 1.9)
     post_r = rng.uniform(0.045, 0.065)
@@ -389,7 +392,7 @@ def build_scene(rng: np.random.Generator, step: float = 0.02, vigor: float | Non
                       np.full(2, post_r), sides=16)
     props.append(Prop(v, tr, F.POST, inst, _albedo(rng, "post")))
     inst += 1
-    has_sign = rng.random() < 0.3
+    has_sign = rng.random() < sign_rate
     if has_sign:
         props.append(box_prop(np.array([rng.uniform(-0.02, 0.02), -post_r - 0.006,
                                         rng.uniform(0.7, 1.3)]),

@@ -170,7 +170,7 @@ def check_weight_params(params: dict[str, Any]) -> None:
                         f"{', '.join(RETAIN_RULES)}")
     for name, lo, hi in (("density_cv", 0.0, 1.0), ("misassign_prob", 0.0, 1.0),
                          ("internode_m", 0.01, 0.5), ("weight_noise_rel", 0.0, 1.0),
-                         ("weight_noise_kg", 0.0, 10.0)):
+                         ("weight_noise_kg", 0.0, 10.0), ("sign_rate", 0.0, 1.0)):
         v = float(params[name])
         if not lo <= v <= hi:
             raise VineError(f"synth parameter {name} must be in [{lo}, {hi}], got {v}")
