@@ -1,10 +1,9 @@
-# Second stage of the shipped checkpoint (training/checkpoints/unet-synth.ckpt): the first
-# stage (unet-synth.yaml) learns background, cane, cordon and post but never predicts a leaf
-# (0.09 % of the pixels); this stage starts from its best checkpoint and fine-tunes at a
-# lower rate with leaf and sign weighted 5x and the rare crops placed on them only:
-#   vine train fit --config unet-synth-tune --data.path train.h5 \
-#     --model.init_weights runs/unet-synth/version_0/checkpoints/best-NNN.ckpt
-#   python -m training.export runs/unet-synth-tune/version_0/checkpoints/best-NNN.ckpt training/checkpoints/unet-synth.ckpt
+# A fine-tuning recipe for the rare classes, from the shipped checkpoint (or any run of
+# unet-synth.yaml): lower rate, leaf and sign weighted 5x, the rare crops on them only:
+#   vine train fit --config unet-synth-tune --data.path YOUR.h5 --model.init_weights unet-synth
+# It was the second stage of the previous shipped file, whose 8-channel top block learned
+# no leaf in the first stage; with top_width 16 the first stage learns both
+# (checkpoints/README.md). Weighting leaves 5x over-predicts them (precision 0.32 then).
 seed_everything: 1
 trainer:
   accelerator: cpu

@@ -1,9 +1,9 @@
 # The shipped checkpoint training/checkpoints/unet-synth.ckpt (--ckpt_path unet-synth) was
 # trained with exactly this (CPU, see checkpoints/README.md for the time):
-#   vine data synth train.h5 --scans 24 --seed 5 --preset small
+#   vine data synth train.h5 --scans 24 --seed 5 --preset small --sign-rate 0.8
 #   vine train fit --config unet-synth --data.path train.h5
-# then a second, fine-tuning stage for the leaves (unet-synth-tune.yaml, which says how it is
-# run and exported).
+#   python -m training.export runs/unet-synth/version_0/checkpoints/best-NNN.ckpt training/checkpoints/unet-synth.ckpt
+# One stage: with the 16-channel top block (top_width) it learns leaf and sign too.
 # Class imbalance: Dice + cross-entropy (unweighted, as nnU-Net), and half the crops placed
 # around a pixel of a rare class (post, cordon, leaf, sign); 256 px crops at full size and
 # depth 5, so a crop shows whether a vertical stem is a trunk (it joins the cordon) or the
