@@ -443,7 +443,8 @@ def test_fit_writes_best_and_last_checkpoints_and_records_split(tiny4, fitted, t
     # test from the checkpoint
     assert main(["test", "--config", str(REPO / "training/configs/unet-quick.yaml"),
                  "--data.path", str(tiny4), "--ckpt_path", str(run / "checkpoints/last.ckpt"),
-                 "--trainer.logger", "false", *QUICK]) == 0
+                 "--trainer.logger", "false", "--trainer.default_root_dir", str(tmp_path / "t"),
+                 *QUICK]) == 0  # (without a root it wrote runs/split.json into the checkout)
     # a different split refuses to resume
     with pytest.raises(VineError, match="split differs"):
         main(fit_args(tiny4, tmp_path, epochs=3) + ["--data.seed", "7", "--ckpt_path",
