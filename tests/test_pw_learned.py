@@ -282,6 +282,10 @@ def test_bad_inputs_are_one_line(export30, tmp_path, capsys):
     assert main(["vigor", "fit", "--config", "pointnet", "--data.path", str(export30),
                  "--model.arch", "resnet"]) == 2
     assert "unknown pruning-weight model 'resnet'" in capsys.readouterr().err
+    assert main(["vigor", "fit", "--config", "pointnet", "--data.path", str(export30),
+                 "--model.arch_kwargs", "{colour: 2}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "pruning-weight model pointnet: arch_kwargs {'colour': 2}" in err[0]
     assert main(["vigor", "compare", str(export30), "--configs", "gbm"]) == 2
     assert "no config 'gbm'" in capsys.readouterr().err
     # a feature file that does not match the model

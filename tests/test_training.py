@@ -402,6 +402,10 @@ def test_ddp_fit_launches_two_cpu_ranks_and_writes_one_checkpoint_folder(tiny4, 
     (["fit", "--data.path", "{tiny4}", "--model.arch", "vgg"], r"unknown .*'vgg'"),
     (["fit", "--data.path", "{tiny4}", "--data.rare_classes", "[trunk]"],
      r"^unknown class 'trunk' in rare_classes; choose from background, cane"),
+    (["fit", "--data.path", "{tiny4}", "--model.arch_kwargs", "{{base: 8, colour: 2}}"],
+     r"^model unet: arch_kwargs \{'base': 8, 'colour': 2\}: .*unexpected keyword argument 'colour'"),
+    (["fit", "--data.path", "{tiny4}", "--model.arch_kwargs", "{{base: 8, top_width: -2}}"],
+     r"^model unet: arch_kwargs .*: top_width must be a positive channel count, got -2$"),
 ])
 def test_lightningcli_errors_are_one_line_naming_the_option(argv, line, tiny4, tmp_path, capsys):
     """jsonargparse's usage screens and config keys (`predict.out`) become one line."""

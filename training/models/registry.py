@@ -31,4 +31,7 @@ def create_model(name: str, num_classes: int, **kw) -> nn.Module:
     """Build architecture `name` from scratch (random weights; nothing is downloaded)."""
     if name not in _MODELS:
         raise VineError(f"unknown model {name!r}; choose from {', '.join(list_models())}")
-    return _MODELS[name](num_classes=num_classes, **kw)
+    try:
+        return _MODELS[name](num_classes=num_classes, **kw)
+    except (TypeError, ValueError) as e:  # an unknown or out-of-range arch_kwargs entry
+        raise VineError(f"model {name}: arch_kwargs {kw}: {e}") from None

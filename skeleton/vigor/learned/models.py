@@ -49,7 +49,10 @@ def create_pw_model(name: str, n_features: int = 5, **kw) -> nn.Module:
     if name not in _MODELS:
         raise VineError(f"unknown pruning-weight model {name!r}; choose from "
                         f"{', '.join(list_pw_models())}")
-    return _MODELS[name](n_features=n_features, **kw)
+    try:
+        return _MODELS[name](n_features=n_features, **kw)
+    except (TypeError, ValueError) as e:  # an unknown or out-of-range arch_kwargs entry
+        raise VineError(f"pruning-weight model {name}: arch_kwargs {kw}: {e}") from None
 
 
 class Head(nn.Module):
