@@ -61,8 +61,9 @@ def test_unet_top_width_widens_only_the_last_expanding_block():
     assert count(wide) - count(plain) == extra
     with torch.no_grad():
         assert wide.eval()(torch.zeros(1, 3, 36, 44)).shape == (1, 6, 36, 44)
-    with pytest.raises(ValueError, match="top_width"):
-        UNet(6, base=8, top_width=-1)
+    for bad in (-1, 0):
+        with pytest.raises(ValueError, match="top_width"):
+            UNet(6, base=8, top_width=bad)
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -115,7 +116,8 @@ def test_init_weights_starts_from_a_checkpoints_network(tmp_path):
     assert not torch.equal(next(m.net.parameters()), next(src.net.parameters()))
     with pytest.raises(ValueError, match="does not match"):
         SegModule(arch="fcn", init_weights=str(path)).on_fit_start()
-    with pytest.raises(ValueError, match=r"does not match this unet: .* \(other arch_kwargs\?\)"):
+    with pytest.raises(ValueError, match=r"does not match this unet \(0 missing, 0 unexpected, "
+                                         r"\d+ other-shaped tensors\): .* \(other arch_kwargs\?\)"):
         SegModule(arch="unet", arch_kwargs={"base": 8, "depth": 5},
                   init_weights="unet-synth").on_fit_start()
     with pytest.raises(VineError, match="no such checkpoint"):

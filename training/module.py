@@ -201,16 +201,16 @@ class SegModule(L.LightningModule):
         sd = {k.removeprefix("net."): v.float() for k, v in ck.get("state_dict", {}).items()
               if k.startswith("net.")}
         own = self.net.state_dict()
-        wrong = [k for k, v in sd.items() if k in own and own[k].shape != v.shape]
-        if wrong:  # same architecture, other widths (load_state_dict would raise a RuntimeError)
-            raise ValueError(f"init_weights {name}: its network does not match this "
-                             f"{self.hparams.arch}: {wrong[0]} is {tuple(sd[wrong[0]].shape)}, "
-                             f"here {tuple(own[wrong[0]].shape)} (other arch_kwargs?)")
-        missing, unexpected = self.net.load_state_dict(sd, strict=False)
-        if missing or unexpected or not sd:
+        missing, unexpected = own.keys() - sd.keys(), sd.keys() - own.keys()
+        wrong = [k for k in own.keys() & sd.keys() if own[k].shape != sd[k].shape]
+        if missing or unexpected or wrong or not sd:  # checked here: load_state_dict would
+            # raise a RuntimeError listing every tensor
+            why = (f": {wrong[0]} is {tuple(sd[wrong[0]].shape)}, here "
+                   f"{tuple(own[wrong[0]].shape)} (other arch_kwargs?)" if wrong else "")
             raise ValueError(f"init_weights {name}: its network does not match this "
                              f"{self.hparams.arch} ({len(missing)} missing, {len(unexpected)} "
-                             f"unexpected tensors)")
+                             f"unexpected, {len(wrong)} other-shaped tensors){why}")
+        self.net.load_state_dict(sd)
         self.weights_set = True
 
     # -- the network --------------------------------------------------------------------------

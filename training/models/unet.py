@@ -31,7 +31,7 @@ class UNet(nn.Module):
         three of them dead after training, and the rarest classes (leaf, sign) got none."""
         super().__init__()
         widths = [base * 2 ** i for i in range(depth + 1)]
-        top = int(top_width or base)
+        top = int(base if top_width is None else top_width)
         if top < 1:
             raise ValueError(f"top_width must be a positive channel count, got {top_width}")
         self.down = nn.ModuleList([double_conv(in_channels, widths[0])])

@@ -295,28 +295,38 @@ def post_offsets(points: np.ndarray, record: dict) -> tuple[np.ndarray, np.ndarr
     return radial - float(record["post_radius_m"]), above
 
 
-def post_cylinder(points: np.ndarray, record: dict, margin_m: float = 0.01) -> np.ndarray:
+CORDON_ON_POST_M = 0.01  # cordon points this near the post's surface (or inside it) are post
+
+
+def _on_post(off: tuple[np.ndarray, np.ndarray], margin) -> np.ndarray:
+    """Within `margin` (metres, scalar or per point) of the post's surface or inside it, and
+    not more than `margin` above its top, from `post_offsets`."""
+    out, above = off
+    return (out <= margin) & (above <= margin)
+
+
+def _near_post(off: tuple[np.ndarray, np.ndarray], record: dict, reach_m: float,
+               margin_m: float) -> np.ndarray:
+    """Off the post (`_on_post` with `margin_m`) but within `reach_m` of its axis."""
+    return ~_on_post(off, margin_m) & (off[0] + float(record["post_radius_m"]) <= reach_m)
+
+
+def post_cylinder(points: np.ndarray, record: dict, margin_m: float = CORDON_ON_POST_M) -> np.ndarray:
     """Mask of the points within `margin_m` of the fitted post's surface or inside it, up to
     `margin_m` above its top (`top_m` along the axis from `axis_point`; records without it:
     any height): the post as geometry found it."""
     off = post_offsets(points, record)
-    if off is None:
-        return np.zeros(len(points), bool)
-    out, above = off
-    return (out <= margin_m) & (above <= margin_m)
+    return np.zeros(len(points), bool) if off is None else _on_post(off, margin_m)
 
 
 def off_post(points: np.ndarray, record: dict, reach_m: float = OLD_WOOD_REACH_M,
-             margin_m: float = 0.01) -> np.ndarray:
+             margin_m: float = CORDON_ON_POST_M) -> np.ndarray:
     """Mask of the points outside the fitted post (`post_cylinder` with `margin_m`) but
     within `reach_m` of its axis: where masks label the trunk or cordon beside the post as
     post, these are that old wood (a neighbour's post stands farther away)."""
     off = post_offsets(points, record)
-    if off is None:
-        return np.zeros(len(points), bool)
-    out, above = off
-    inside = (out <= margin_m) & (above <= margin_m)
-    return ~inside & (out + float(record["post_radius_m"]) <= reach_m)
+    return np.zeros(len(points), bool) if off is None else _near_post(off, record, reach_m,
+                                                                        margin_m)
 
 
 CANE_ON_POST_M = 0.005  # cane points this near the post's surface lie on it (a cane's own
@@ -344,15 +354,17 @@ def post_relabelling(points: np.ndarray, classes: np.ndarray, record: dict) -> n
     off = post_offsets(points, record)
     if off is None:
         return classes
-    out, above = off
-    margin = np.select([classes == F.CORDON, classes == F.CANE], [0.01, CANE_ON_POST_M], -np.inf)
-    on_post = (out <= margin) & (above <= margin)
+    # one set of offsets for both corrections (they are the costly part: a projection of
+    # every point onto the axis)
+    margin = np.select([classes == F.CORDON, classes == F.CANE], [CORDON_ON_POST_M, CANE_ON_POST_M],
+                       -np.inf)
+    on_post = _on_post(off, margin)
     if record.get("source", "post points") == "post points":
-        classes[off_post(points, record) & (classes == F.POST)] = F.CORDON
+        classes[_near_post(off, record, OLD_WOOD_REACH_M, CORDON_ON_POST_M) & (classes == F.POST)] = F.CORDON
     classes[on_post] = F.POST
     return classes
 
 
-__all__ = ["MIN_POST_POINTS", "OLD_WOOD_REACH_M", "off_post", "post_offsets", "post_relabelling", "Z_UP", "carriage_centres", "central_post", "circle_centre", "post_column",
+__all__ = ["CANE_ON_POST_M", "CORDON_ON_POST_M", "MIN_POST_POINTS", "OLD_WOOD_REACH_M", "off_post", "post_offsets", "post_relabelling", "Z_UP", "carriage_centres", "central_post", "circle_centre", "post_column",
            "fit_circle", "pole_distance", "post_axis", "post_cylinder", "silhouette_centre",
            "tallest_column"]
