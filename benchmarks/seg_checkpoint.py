@@ -9,6 +9,8 @@
    file's full-size images, `--threads` CPU threads, median over `--repeat` images after
    one warm-up, for the checkpoint and, side by side in the same run, for a reference
    (`--reference`, e.g. the previous shipped file). Target: <= 100 ms per `small` image.
+   The int8 default (oneDNN kernels, `training.quantize.KERNEL_ENGINES`) is timed beside
+   the same network packed for torch's `x86` engine.
 
 A checkpoint with int8 observers (`vine train quantize`) predicts int8 on the CPU by
 default; then its float32 predictions are scored and timed beside, same weights, same run.
@@ -43,11 +45,12 @@ def held_out(work: Path, scans: int, seed: int, preset: str) -> str:
     return str(path)
 
 
-def forward_ms(variants: dict[str, tuple[str, bool]], data: str, repeat: int,
+def forward_ms(variants: dict[str, tuple], data: str, repeat: int,
                threads: int) -> dict[str, float]:
     """Median milliseconds of `predict_step` (forward pass and class ids) over `repeat`
-    full-size images for each variant {label: (checkpoint, int8)}, the variants taking turns
-    on every image so that load from other jobs falls on all of them alike."""
+    full-size images for each variant {label: (checkpoint, int8[, int8 kernel engine])}, the
+    variants taking turns on every image so that load from other jobs falls on all of them
+    alike."""
     import torch
 
     from training.predict import load_model
@@ -55,9 +58,9 @@ def forward_ms(variants: dict[str, tuple[str, bool]], data: str, repeat: int,
 
     torch.set_num_threads(threads)
     models = {}
-    for label, (ckpt, int8) in variants.items():
+    for label, (ckpt, int8, *engine) in variants.items():
         models[label] = load_model(ckpt, int8)
-        models[label].use_int8()
+        models[label].use_int8(*engine)
     ds = ScanImages(data)
     times = {label: [] for label in models}
     with torch.inference_mode():
@@ -69,6 +72,12 @@ def forward_ms(variants: dict[str, tuple[str, bool]], data: str, repeat: int,
                 if i:  # the first is the warm-up
                     times[label].append((time.perf_counter() - t) * 1000)
     return {label: statistics.median(v) for label, v in times.items()}
+
+
+def torch_engines() -> list[str]:
+    import torch
+
+    return list(torch.backends.quantized.supported_engines)
 
 
 def plot(scores: dict, path: Path, title: str) -> None:
@@ -153,6 +162,10 @@ def main() -> int:
                          int8=False)
             float_scores = mask_scores(data, float_masks)
             variants["float32"] = (a.ckpt, False)
+            from training.quantize import kernel_engine
+
+            if kernel_engine() != "x86" and "x86" in torch_engines():
+                variants["x86 engine"] = (a.ckpt, True, "x86")  # torch's default int8 kernels
         if a.reference:
             variants["reference"] = (a.reference, True)
         times = forward_ms(variants, data, a.repeat, a.threads)
@@ -162,11 +175,15 @@ def main() -> int:
         if a.overlay:
             overlay(data, str(masks), Path(a.overlay))
     ms = times["default"]
+    from training.quantize import kernel_engine
+
+    engine = kernel_engine()
     met = {name: bool(scores[name]["f1"] >= target) for name, target in TARGETS.items()}
     out = {"ckpt": a.ckpt, "data": data, "int8": quantized, "scores": scores,
            "float32_scores": float_scores, "targets": TARGETS, "met": met,
            "forward_ms": ms, "float32_ms": times.get("float32"),
-           "reference_ms": times.get("reference"), "threads": a.threads,
+           "reference_ms": times.get("reference"), "x86_engine_ms": times.get("x86 engine"),
+           "int8_engine": engine if quantized else None, "threads": a.threads,
            "predict_seconds": predict_s, "speed_met": ms <= 100}
     if a.json:
         print(json.dumps(out, indent=1, default=float))
@@ -184,8 +201,9 @@ def main() -> int:
         if quantized:
             row += f" {f(float_scores[c]['f1'])} |"
         print(row)
-    line = f"forward + class ids: {ms:.1f} ms per full-size image ({a.threads} threads)"
-    for label in ("float32", "reference"):
+    line = (f"forward + class ids: {ms:.1f} ms per full-size image ({a.threads} threads"
+            f"{f', {engine} int8 kernels' if quantized else ''})")
+    for label in ("float32", "x86 engine", "reference"):
         if label in times:
             line += f"; {label} {times[label]:.1f} ms (ratio {ms / times[label]:.2f})"
     print(line + f"; target <= 100 ms {'met' if ms <= 100 else 'MISSED'}")

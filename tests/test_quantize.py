@@ -62,6 +62,51 @@ def test_int8_network_is_quantized_and_agrees_with_the_float_one():
     assert all(p.dtype == torch.float32 for p in model.net.parameters())
 
 
+@pytest.mark.skipif("onednn" not in torch.backends.quantized.supported_engines,
+                    reason="no oneDNN int8 engine")
+def test_onednn_kernels_predict_what_the_x86_engine_does_and_leave_torch_setting_alone():
+    from training.quantize import calibrate, int8_network, kernel_engine
+
+    assert kernel_engine() == "onednn"
+    model = _module(3)
+    g = torch.Generator().manual_seed(4)
+    images = [torch.randint(0, 256, (1, 3, 48, 64), dtype=torch.uint8, generator=g)
+              for _ in range(5)]
+    obs = calibrate(model.net, (model.network_input(x) for x in images))
+    before = torch.backends.quantized.engine
+    fast = int8_network(model.net, obs, model.network_input(images[0]))
+    ref = int8_network(model.net, obs, model.network_input(images[0]), engine="x86")
+    assert torch.backends.quantized.engine == before
+    with torch.no_grad():
+        x = model.network_input(images[2])
+        a, b = fast(x), ref(x)
+    # the same qconfig and the same observers: the kernels differ, the classes do not
+    assert (a.argmax(1) == b.argmax(1)).float().mean() > 0.999
+    assert (a - b).abs().max() < 0.02 * (b.max() - b.min())
+    with pytest.raises(VineError, match="no 'nosuch' int8 engine"):
+        int8_network(model.net, obs, x, engine="nosuch")
+
+
+def test_int8_upsampling_runs_in_float_and_matches_the_quantized_kernel():
+    import torch.nn.functional as F
+
+    from training.quantize import calibrate, int8_network, interpolate_in_float
+
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(1, 4, 9, 11, generator=g)
+    q = torch.quantize_per_tensor(x, 0.03, 70, torch.quint8)
+    kw = dict(size=(18, 22), mode="bilinear", align_corners=False)
+    a, b = F.interpolate(q, **kw), interpolate_in_float(q, **kw)
+    assert b.is_quantized and (b.q_scale(), b.q_zero_point()) == (a.q_scale(), a.q_zero_point())
+    assert (a.int_repr().int() - b.int_repr().int()).abs().max() <= 1  # rounding only
+    np.testing.assert_array_equal(interpolate_in_float(x, **kw), F.interpolate(x, **kw))
+    model = _module()
+    xin = model.network_input(torch.zeros(1, 3, 32, 32, dtype=torch.uint8))
+    net = int8_network(model.net, calibrate(model.net, [xin]), xin)
+    targets = [n.target for n in net.graph.nodes if n.op == "call_function"]
+    assert interpolate_in_float in targets and F.interpolate not in targets
+
+
 def test_observers_of_another_network_are_refused():
     from training.quantize import calibrate, int8_network
     from training.module import SegModule
@@ -103,6 +148,7 @@ def test_quantized_checkpoint_predicts_int8_by_default_and_float32_on_request(ti
                          int8=False)
     with h5py.File(out8) as f8, h5py.File(out32) as f32:
         assert json.loads(f8.attrs["params"])["int8"] is True
+        assert json.loads(f8.attrs["params"])["int8_engine"] in ("onednn", "x86")
         assert json.loads(f32.attrs["params"])["int8"] is False
     a, b = read_masks(out8, "scan001", "side"), read_masks(out32, "scan001", "side")
     assert a.shape == b.shape and 0.9 < (a == b).mean()

@@ -235,10 +235,11 @@ class SegModule(L.LightningModule):
         return out[..., :h, :w].contiguous()
 
     # -- int8 prediction (training.quantize) ------------------------------------------------
-    def use_int8(self) -> bool:
+    def use_int8(self, engine: str | None = None) -> bool:
         """Build the int8 network if this checkpoint is quantized, `int8` is on and the module
         is on the CPU with int8 kernels; whether prediction now runs int8 (after `int8` is
-        set false, it does not)."""
+        set false, it does not). `engine` packs it for those kernels (default
+        `quantize.kernel_engine()`; a benchmark times the others beside it)."""
         from training import quantize
 
         if not self.int8:
@@ -248,7 +249,7 @@ class SegModule(L.LightningModule):
             example = torch.zeros(1, 3, self.stride, self.stride).contiguous(
                 memory_format=torch.channels_last)
             self.__dict__["_int8_net"] = quantize.int8_network(self.net, self.int8_observers,
-                                                               example)
+                                                               example, engine)
         return self._int8_net is not None
 
     def scaled(self, image: torch.Tensor) -> torch.Tensor:
