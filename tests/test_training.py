@@ -373,6 +373,48 @@ def test_ddp_fit_launches_two_cpu_ranks_and_writes_one_checkpoint_folder(tiny4, 
         >= {"last.ckpt"}
 
 
+def _free_port() -> str:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return str(s.getsockname()[1])
+
+
+@pytest.mark.parametrize("launcher", ["lightning-env", "torchrun"])
+def test_two_node_ddp_fit_runs_a_rank_on_each_node(tiny4, tmp_path, launcher):
+    # two "nodes" on this machine, each started as a cluster starts one: the same command
+    # with the environment Lightning reads (NODE_RANK, MASTER_ADDR, MASTER_PORT), or under
+    # torchrun (static rendezvous, --node-rank); docs/training.md, "Several machines"
+    port = _free_port()
+    sub, *rest = fit_args(tiny4, tmp_path, epochs=1, name="nodes")
+    fit = ["-m", "vine.cli", "train", sub, "--verbose", *rest, "--trainer.accelerator", "cpu",
+           "--trainer.devices", "1", "--trainer.num_nodes", "2", "--trainer.strategy", "ddp"]
+    procs = []
+    for node in ("0", "1"):
+        env = {**os.environ, "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": port}
+        if launcher == "torchrun":
+            cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "2",
+                   "--nproc-per-node", "1", "--node-rank", node, "--master-addr", "127.0.0.1",
+                   "--master-port", port, *fit]
+        else:
+            env["NODE_RANK"] = node
+            cmd = [sys.executable, *fit]
+        procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                      text=True, cwd=REPO, env=env))
+    try:
+        said = [p.communicate(timeout=600)[0] for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+    for p, out in zip(procs, said):
+        assert p.returncode == 0, out[-3000:]
+    assert "GLOBAL_RANK: 0, MEMBER: 1/2" in said[0] and "GLOBAL_RANK: 1, MEMBER: 2/2" in said[1]
+    assert "".join(said).count("checkpoints in ") == 1  # rank 0 writes and says
+    assert [p.name for p in (tmp_path / "nodes").iterdir()] == ["version_0"]
+    assert (tmp_path / "nodes" / "version_0" / "checkpoints" / "last.ckpt").is_file()
+
+
 @pytest.mark.parametrize("argv, line", [
     (["predict", "--ckpt_path", "unet-synth", "--data.path", "{tiny4}"],
      r"^missing --out: the masks file to write \(\.h5\)$"),
