@@ -129,3 +129,46 @@ def test_sgbm_wide_search_runs_downscaled_and_keeps_scale():
     inner = disp[10:-10, 240:-10]
     assert np.isfinite(inner).mean() > 0.6
     assert np.nanmedian(np.abs(inner - d_true)) < 2.0
+
+
+def _bar_pair(width_px=3, d_bg=20, d_bar=40, h=120, w=240, seed=0):
+    """A textured background plane at disparity `d_bg` and, in front of it, a vertical bar
+    `width_px` wide (a cane at `small`) at `d_bar`, with its own texture along it."""
+    bg = _texture(h, w + 64, seed)
+    rng = np.random.default_rng(seed + 1)
+    bar = (rng.random((h, 1, 1)) * 120 + 130 * (rng.random() > 0.5)).astype(np.uint8)
+    bar = bar.repeat(width_px, 1).repeat(3, 2)
+    left, right, u0 = bg[:, :w].copy(), bg[:, d_bg:d_bg + w].copy(), 150
+    left[:, u0:u0 + width_px] = bar
+    right[:, u0 - d_bar:u0 - d_bar + width_px] = bar
+    return left, right, u0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_matching_enlarged_images_keeps_a_three_pixel_cane_off_the_background(seed):
+    # at its own size a 3 px bar sits inside one 5 px window with the background: SGBM
+    # gives most of it the background's disparity (20 px off); matched at twice the size
+    # (the default below 1000 px) it keeps its own
+    left, right, u0 = _bar_pair(3, seed=seed)
+    within = {}
+    for up in (1, 2):
+        d = sgbm_disparity(left, right, FX, B,
+                           SGBMParams(min_depth_m=0.5, max_depth_m=3.0, upsample=up))
+        assert d.shape == left.shape[:2] and d.dtype == np.float32
+        err = np.abs(d[10:-10, u0:u0 + 3] - 40.0)
+        within[up] = float(np.mean(np.nan_to_num(err, nan=99.0) <= 1.0))
+    assert within[1] < 0.3 and within[2] > 0.8
+    assert SGBMParams().upsample == 2  # the default
+    with pytest.raises(VineError, match="upsample must be a whole factor"):
+        sgbm_disparity(left, right, FX, B, SGBMParams(upsample=1.5))
+
+
+def test_upsampled_disparity_is_the_block_mean_of_valid_values_on_the_original_grid(
+        monkeypatch):
+    from vinedata.clouds import stereo
+
+    big = np.array([[1.0, 3.0, np.nan, np.nan], [5.0, 7.0, np.nan, 8.0]], np.float32)
+    monkeypatch.setattr(stereo, "_sgbm", lambda *a, **k: big)  # the enlarged map, 2 x 4
+    d = stereo.upsampled_disparity(np.zeros((1, 2), np.uint8), np.zeros((1, 2), np.uint8),
+                                   FX, B, SGBMParams(), 2)
+    np.testing.assert_allclose(d, [[(1 + 3 + 5 + 7) / 4 / 2, 8.0 / 2]])

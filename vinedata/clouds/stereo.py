@@ -38,6 +38,12 @@ class SGBMParams:
     disp12_max_diff: int = 1  # left-right consistency check tolerance (px)
     pre_filter_cap: int = 63
     mode: str = "sgbm_3way"  # "sgbm", "hh" (full 8-path, slower) or "sgbm_3way"
+    upsample: int = 2  # images narrower than `upsample_below_px` are matched at this many
+    upsample_below_px: int = 1000  # times their size (bilinear), the disparity brought back
+    # as the mean of each block's valid values: at `small` (612 px, canes 2-4 px wide) the
+    # cane pixels' errors over 1 px fell from 13.2 % to 9.0 % and the realistic path's GT F1
+    # rose from 0.796 to 0.850 (docs/clouds.md); 1 turns it off. At `full` canes are wide
+    # enough and the search already long (2448 px: not upsampled)
     max_disparities: int = 576  # a wider search runs on images halved until it fits: SGBM's
     # time grows as H*W*numDisparities. A full 2448x2048 image needs 576 levels (~20 s on 2
     # cores); halving it (320) took a third of the time but doubled the cane pixels' depth
@@ -69,7 +75,14 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: f
         raise VineError(f"stereo pair shapes differ or are not images: {left.shape} vs {right.shape}")
     if p.mode not in ("sgbm", "hh", "sgbm_3way"):
         raise VineError(f"unknown SGBM mode {p.mode!r}; choose from hh, sgbm, sgbm_3way")
+    if int(p.upsample) != p.upsample or p.upsample < 1 or p.upsample_below_px < 0:
+        raise VineError(f"SGBM upsample must be a whole factor >= 1 and upsample_below_px "
+                        f">= 0, got {p.upsample} and {p.upsample_below_px}")
     d_min, n_disp = disparity_range(fx, baseline_m, p)
+    _check_width(left.shape[1], d_min, n_disp, p)
+    up = int(p.upsample) if left.shape[1] < p.upsample_below_px else 1
+    if up > 1 and n_disp * up <= p.max_disparities:
+        return upsampled_disparity(left, right, fx, baseline_m, p, up)
     factor = 1
     while n_disp / factor > p.max_disparities:
         factor *= 2
@@ -84,12 +97,42 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: f
     return _sgbm(left, right, fx, baseline_m, p)
 
 
+def upsampled_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: float,
+                        p: SGBMParams, factor: int) -> np.ndarray:
+    """SGBM on the pair enlarged `factor` times (bilinear), back on the original pixel grid:
+    each pixel the mean of its factor x factor block's valid disparities (NaN where none is
+    valid), divided by `factor`. Half-pixel steps of the enlarged search are quarter-pixel
+    steps here, and a 2-4 px wide cane spans a whole matching window."""
+    import cv2
+
+    h, w = left.shape[:2]
+    size = (w * factor, h * factor)
+    big = _sgbm(cv2.resize(left, size, interpolation=cv2.INTER_LINEAR),
+                cv2.resize(right, size, interpolation=cv2.INTER_LINEAR), fx * factor,
+                baseline_m, p)
+    blocks = big.reshape(h, factor, w, factor)
+    valid = np.isfinite(blocks)
+    count = valid.sum(axis=(1, 3))
+    total = np.where(valid, blocks, 0.0).sum(axis=(1, 3), dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(count > 0, total / (count * factor), np.nan)
+    return out.astype(np.float32)
+
+
+def _check_width(width: int, d_min: int, n_disp: int, p: SGBMParams) -> None:
+    if d_min + n_disp >= width:
+        raise VineError(f"SGBM: a {width}-px-wide image cannot search disparities "
+                        f"{d_min}..{d_min + n_disp}; narrow the depth range "
+                        f"({p.min_depth_m}..{p.max_depth_m} m)")
+
+
 def match_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: float,
                     params: SGBMParams | None = None) -> np.ndarray:
     """The project's stereo matcher: what `vine data synth` stores and `--disparity sgbm` runs.
 
     Semi-global matching with its left-right consistency check, uniqueness margin and
-    speckle filter (`sgbm_disparity`), at full resolution where the search range allows.
+    speckle filter (`sgbm_disparity`), at full resolution where the search range allows,
+    on images enlarged twice where they are narrower than 1000 px (`SGBMParams.upsample`).
     """
     return sgbm_disparity(left, right, fx, baseline_m, params)
 
@@ -100,10 +143,7 @@ def _sgbm(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: float,
 
     channels = 1 if left.ndim == 2 else left.shape[2]
     d_min, n_disp = disparity_range(fx, baseline_m, p)
-    if d_min + n_disp >= left.shape[1]:
-        raise VineError(f"SGBM: a {left.shape[1]}-px-wide image cannot search disparities "
-                        f"{d_min}..{d_min + n_disp}; narrow the depth range "
-                        f"({p.min_depth_m}..{p.max_depth_m} m)")
+    _check_width(left.shape[1], d_min, n_disp, p)
     modes = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "hh": cv2.STEREO_SGBM_MODE_HH,
              "sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY}
     bs = int(p.block_size)

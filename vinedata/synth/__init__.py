@@ -23,8 +23,9 @@ import numpy as np
 from vinedata import format as F
 from vinedata.parallel import check_stop, check_workers, map_jobs
 
-GENERATOR_VERSION = 3  # 3: field pruning weights (2: disparity/ holds the matcher's estimate,
-#                        1: the true disparity)
+GENERATOR_VERSION = 4  # 4: the matcher runs on images enlarged twice below 1000 px
+#                        (SGBMParams.upsample); 3: field pruning weights; 2: disparity/ holds
+#                        the matcher's estimate; 1: the true disparity
 
 PRESETS: dict[str, dict[str, Any]] = {
     # the real cameras' resolution
