@@ -237,7 +237,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     sec, ev = run("5. Skeleton evaluation", ["skeleton", "evaluate", data, clouds, *mask_args,
                                              "--skeletons", skels,
                                              "--methods", "graph,graph-paper,graph-nocycles,laplacian,adtree",
-                                             "--canes", "--json", "--out", evaldir, "--overwrite"],
+                                             "--canes", "--workers", args.workers, "--json",
+                                             "--out", evaldir, "--overwrite"],
                   parse_json=True)
     cols = {"iou": "reprojection IoU", "clusters": "clusters", "true_clusters": "true clusters",
             "f1": "GT F1 @1 cm", "precision": "GT precision", "recall": "GT recall",
