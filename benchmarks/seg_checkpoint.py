@@ -74,12 +74,6 @@ def forward_ms(variants: dict[str, tuple], data: str, repeat: int,
     return {label: statistics.median(v) for label, v in times.items()}
 
 
-def torch_engines() -> list[str]:
-    import torch
-
-    return list(torch.backends.quantized.supported_engines)
-
-
 def plot(scores: dict, path: Path, title: str) -> None:
     import matplotlib
 
@@ -142,9 +136,11 @@ def main() -> int:
     a = ap.parse_args()
 
     from training.predict import load_model, predict_file
+    from training.quantize import kernel_engine
     from vinedata.scores import mask_scores
 
     quantized = bool(load_model(a.ckpt).int8_observers)
+    engine = kernel_engine()
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(a.work or tmp)
         work.mkdir(parents=True, exist_ok=True)
@@ -162,9 +158,9 @@ def main() -> int:
                          int8=False)
             float_scores = mask_scores(data, float_masks)
             variants["float32"] = (a.ckpt, False)
-            from training.quantize import kernel_engine
+            import torch
 
-            if kernel_engine() != "x86" and "x86" in torch_engines():
+            if engine != "x86" and "x86" in torch.backends.quantized.supported_engines:
                 variants["x86 engine"] = (a.ckpt, True, "x86")  # torch's default int8 kernels
         if a.reference:
             variants["reference"] = (a.reference, True)
@@ -175,9 +171,6 @@ def main() -> int:
         if a.overlay:
             overlay(data, str(masks), Path(a.overlay))
     ms = times["default"]
-    from training.quantize import kernel_engine
-
-    engine = kernel_engine()
     met = {name: bool(scores[name]["f1"] >= target) for name, target in TARGETS.items()}
     out = {"ckpt": a.ckpt, "data": data, "int8": quantized, "scores": scores,
            "float32_scores": float_scores, "targets": TARGETS, "met": met,

@@ -77,6 +77,7 @@ def test_onednn_kernels_predict_what_the_x86_engine_does_and_leave_torch_setting
     fast = int8_network(model.net, obs, model.network_input(images[0]))
     ref = int8_network(model.net, obs, model.network_input(images[0]), engine="x86")
     assert torch.backends.quantized.engine == before
+    assert (fast.int8_engine, ref.int8_engine) == ("onednn", "x86")
     with torch.no_grad():
         x = model.network_input(images[2])
         a, b = fast(x), ref(x)
@@ -148,7 +149,7 @@ def test_quantized_checkpoint_predicts_int8_by_default_and_float32_on_request(ti
                          int8=False)
     with h5py.File(out8) as f8, h5py.File(out32) as f32:
         assert json.loads(f8.attrs["params"])["int8"] is True
-        assert json.loads(f8.attrs["params"])["int8_engine"] in ("onednn", "x86")
+        assert json.loads(f8.attrs["params"])["int8_engine"] == m8.int8_engine in ("onednn", "x86")
         assert json.loads(f32.attrs["params"])["int8"] is False
     a, b = read_masks(out8, "scan001", "side"), read_masks(out32, "scan001", "side")
     assert a.shape == b.shape and 0.9 < (a == b).mean()

@@ -381,15 +381,17 @@ def _free_port() -> str:
         return str(s.getsockname()[1])
 
 
-@pytest.mark.parametrize("launcher", ["lightning-env", "torchrun"])
-def test_two_node_ddp_fit_runs_a_rank_on_each_node(tiny4, tmp_path, launcher):
+@pytest.mark.parametrize("launcher, devices", [("lightning-env", 2), ("torchrun", 1)])
+def test_two_node_ddp_fit_runs_a_rank_on_each_node(tiny4, tmp_path, launcher, devices):
     # two "nodes" on this machine, each started as a cluster starts one: the same command
-    # with the environment Lightning reads (NODE_RANK, MASTER_ADDR, MASTER_PORT), or under
-    # torchrun (static rendezvous, --node-rank); docs/training.md, "Several machines"
+    # with the environment Lightning reads (NODE_RANK, MASTER_ADDR, MASTER_PORT; Lightning
+    # starts the node's second device itself), or under torchrun (static rendezvous,
+    # --node-rank); docs/training.md, "Several machines"
     port = _free_port()
     sub, *rest = fit_args(tiny4, tmp_path, epochs=1, name="nodes")
     fit = ["-m", "vine.cli", "train", sub, "--verbose", *rest, "--trainer.accelerator", "cpu",
-           "--trainer.devices", "1", "--trainer.num_nodes", "2", "--trainer.strategy", "ddp"]
+           "--trainer.devices", str(devices), "--trainer.num_nodes", "2",
+           "--trainer.strategy", "ddp"]
     procs = []
     for node in ("0", "1"):
         env = {**os.environ, "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": port}
@@ -409,7 +411,11 @@ def test_two_node_ddp_fit_runs_a_rank_on_each_node(tiny4, tmp_path, launcher):
             p.kill()
     for p, out in zip(procs, said):
         assert p.returncode == 0, out[-3000:]
-    assert "GLOBAL_RANK: 0, MEMBER: 1/2" in said[0] and "GLOBAL_RANK: 1, MEMBER: 2/2" in said[1]
+    world = 2 * devices  # every rank reports itself on its node's output
+    for node, out in enumerate(said):
+        for local in range(devices):
+            rank = node * devices + local
+            assert f"GLOBAL_RANK: {rank}, MEMBER: {rank + 1}/{world}" in out, out[-3000:]
     assert "".join(said).count("checkpoints in ") == 1  # rank 0 writes and says
     assert [p.name for p in (tmp_path / "nodes").iterdir()] == ["version_0"]
     assert (tmp_path / "nodes" / "version_0" / "checkpoints" / "last.ckpt").is_file()
@@ -536,19 +542,6 @@ def test_killed_run_resumes_from_last_checkpoint_to_the_same_epoch_count(tiny4, 
     assert res["global_step"] == 4 * 3  # 23 training images, batch 8: 3 steps an epoch
     metrics = (tmp_path / "resumed/version_0/metrics.csv").read_text()
     assert "val/macro_f1" in metrics
-
-
-def test_trainer_devices_strategy_num_nodes_pass_through(tiny4, tmp_path):
-    from lightning.pytorch.strategies import DDPStrategy
-
-    from training.lightning import run_lightning
-
-    cli = run_lightning(fit_args(tiny4, tmp_path)[1:] + [
-        "--trainer.accelerator", "cpu", "--trainer.devices", "2", "--trainer.strategy", "ddp",
-        "--trainer.num_nodes", "3"], run=False)
-    assert isinstance(cli.trainer.strategy, DDPStrategy)
-    assert cli.trainer.num_devices == 2 and cli.trainer.num_nodes == 3
-    assert cli.trainer.world_size == 6
 
 
 def test_predict_from_checkpoint_writes_masks_file(tiny4, fitted, tmp_path):

@@ -252,6 +252,11 @@ class SegModule(L.LightningModule):
                                                                example, engine)
         return self._int8_net is not None
 
+    @property
+    def int8_engine(self) -> str | None:
+        """The kernel engine the int8 network was packed for (None: predicting float)."""
+        return getattr(self._int8_net, "int8_engine", None)
+
     def scaled(self, image: torch.Tensor) -> torch.Tensor:
         """Float (0..1) images resized by `scale_for` their width, as predict feeds them."""
         x = image.float() / 255.0 if image.dtype == torch.uint8 else image

@@ -64,9 +64,7 @@ class MasksFileWriter(BasePredictionWriter):
         pl_module.int8 = pl_module.int8 and self.int8
         self.params["int8"] = bool(pl_module.use_int8())
         if self.params["int8"]:
-            from training.quantize import kernel_engine
-
-            self.params["int8_engine"] = kernel_engine()
+            self.params["int8_engine"] = pl_module.int8_engine
         pl_module.predict_scale = self.scale
         self.params["scale"] = self.scale
         self.params["train_image_width"] = getattr(pl_module, "train_image_width", None)

@@ -106,7 +106,9 @@ def int8_network(net: nn.Module, observers: dict[str, torch.Tensor],
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            return interpolation_in_float(convert_fx(prepared)).eval()
+            net8 = interpolation_in_float(convert_fx(prepared)).eval()
+            net8.int8_engine = engine  # what a masks file records
+            return net8
     finally:
         torch.backends.quantized.engine = before
 
