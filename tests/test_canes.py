@@ -227,6 +227,75 @@ def test_a_cane_base_is_found_on_the_cordon_axis_not_on_the_bump_where_canes_joi
     assert left[:, 0].min() < -0.98 and np.diff(np.sort(left[:, 0])).max() <= 0.01 + 1e-9
 
 
+def occluded_behind_a_crossing(turn_deg: float = 0.0):
+    """Cane G leaves the right arm and stops where cane H crosses in front of it (the tip
+    is a node of H); G goes on 3 cm beyond H, turned by `turn_deg` about the row axis."""
+    b = Builder()
+    ti = b.path(line([0.05, 0, 0.0], [0.05, 0, 1.7], 0.05), 0.03, F.CORDON, 1)
+    left = line([0.05, 0, 1.7], [-1.0, 0, 1.7])
+    b.path(left, 0.02, F.CORDON, 2, start=ti[-1])
+    right = line([0.05, 0, 1.7], [1.0, 0, 1.7])
+    ri = b.path(right, 0.02, F.CORDON, 3, start=ti[-1])
+    tip = np.array([0.3, -0.1, 1.95])
+    g = line(on_arm(right, 0.3), tip)
+    gi = b.path(g, 0.004, F.CANE, 10, start=arm_index(ri, right, 0.3))
+    u = (tip - g[0]) / np.linalg.norm(tip - g[0])
+    t = np.radians(turn_deg)
+    rot = np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
+    g2 = line(tip + 0.03 * u, tip + 0.03 * u + 0.4 * (rot @ u))
+    b.path(g2, 0.004, F.CANE, 10)
+    h0 = on_arm(right, 0.8)
+    hi = b.path(line(h0, tip), 0.0045, F.CANE, 11, start=arm_index(ri, right, 0.8))
+    # H passes through G's tip node: its first half ends there, its second leaves from it
+    b.edges = [(gi[-1] if x == hi[-1] else x, gi[-1] if y == hi[-1] else y) for x, y in b.edges]
+    b.path(line(tip, tip + 0.8 * (tip - h0)), 0.0045, F.CANE, 11, start=gi[-1])
+    return b, np.r_[g, g2]
+
+
+def test_a_fragment_beyond_a_crossing_is_adopted_by_the_cane_it_goes_on_from():
+    b, g = occluded_behind_a_crossing()
+    sk = b.skeleton()
+    whole = float(np.linalg.norm(np.diff(g, axis=0), axis=1).sum())
+    vc = CaneModel().run(sk, scan_id="v")
+    got = nearest(vc, g)
+    assert got.attached and got.parent is None
+    assert got.length_m == pytest.approx(whole, abs=0.01)
+    assert np.linalg.norm(got.tip - g[-1]) < 0.01
+    assert len(vc.canes) == 2  # G and H (H straight on through the crossing)
+    # without the step: G stops at H, its remainder is a fragment of its own
+    vc0 = CaneModel(adopt_m=0.0).run(sk, scan_id="v")
+    assert len(vc0.canes) == 3
+    g_base = [c for c in vc0.canes if np.linalg.norm(c.base - g[0]) < 0.02]
+    assert len(g_base) == 1 and g_base[0].length_m < 0.3
+    assert sum(not c.attached for c in vc0.canes) == 1
+    # a piece that leaves at 70 degrees is another cane's: not adopted
+    vc70 = CaneModel().run(occluded_behind_a_crossing(70.0)[0].skeleton(), scan_id="v")
+    assert len(vc70.canes) == 3 and sum(not c.attached for c in vc70.canes) == 1
+
+
+def test_a_second_track_beside_a_cane_is_dropped_as_a_duplicate():
+    """Cane B traced twice near its base: a 20 cm strand from the cordon 8 mm beside it."""
+    b, canes, _ = build_vine()
+    bpts = canes["B"]
+    u = bpts[10] - bpts[0]
+    u /= np.linalg.norm(u)
+    side = np.cross(u, [0, 1.0, 0])
+    side /= np.linalg.norm(side)
+    strand = line(bpts[0] + 0.008 * side, bpts[0] + 0.008 * side + 0.2 * u)
+    b.path(strand, 0.004, F.CANE, 11)
+    sk = b.skeleton()
+    kept = CaneModel(dup_share=1.0).run(sk, scan_id="v")
+    vc = CaneModel().run(sk, scan_id="v")
+    assert len(kept.canes) == len(vc.canes) + 1 and vc.dropped_duplicate == 1
+    assert kept.dropped_duplicate == 0
+    # what is left is the model of the vine without the strand, ids and parents renumbered
+    plain = CaneModel().run(build_vine()[0].skeleton(), scan_id="v")
+    assert [round(c.length_m, 3) for c in vc.canes] == [round(c.length_m, 3) for c in plain.canes]
+    assert [c.parent for c in vc.canes] == [c.parent for c in plain.canes]
+    assert [c.id for c in vc.canes] == list(range(len(vc.canes)))
+    assert vc.summary()["dropped_duplicate"] == 1
+
+
 def test_spur_rule_cuts_two_nodes_up_perpendicular_from_the_camera_side(vine_model):
     _, canes, vc = vine_model
     cut = SpurRule(nodes=2).apply(vc)

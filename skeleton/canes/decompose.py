@@ -22,6 +22,8 @@ passes there, or another cane crossing it.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -31,8 +33,8 @@ from vinedata.geometry import edge_samples, points_at_arc
 
 from skeleton.canes.model import (LEFT_NEIGHBOUR, RIGHT_NEIGHBOUR, THIS_VINE, Cane, VineCanes,
                                   check_number)
-from skeleton.canes.trace import (bridge_gaps, branches, drop_barbs, pair_junctions,
-                                  split_kinks, trace_canes)
+from skeleton.canes.trace import (adopt_fragments, bridge_gaps, branches, drop_barbs,
+                                  duplicate_tracks, pair_junctions, split_kinks, trace_canes)
 from skeleton.model import Skeleton
 
 __all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent",
@@ -293,7 +295,8 @@ class CaneModel:
               "barb_m": (0.0, 0.2), "merge_m": (0.0, 0.2),
               "max_turn_deg": (5.0, 120.0), "radius_weight_deg": (0.0, 200.0),
               "bridge_m": (0.0, 0.5), "kink_deg": (10.0, 180.0), "max_diameter_m": (0.002, 0.1),
-              "min_cane_m": (0.0, 0.5)}
+              "min_cane_m": (0.0, 0.5), "adopt_m": (0.0, 0.5), "adopt_turn_deg": (5.0, 120.0),
+              "dup_m": (0.0, 0.1), "dup_share": (0.0, 1.0)}
 
     def __init__(self, internode_m: float = CONCORD_INTERNODE_M,
                  vine_spacing_m: float = CONCORD_VINE_SPACING_M, cordon_radius_m: float = 0.009,
@@ -302,7 +305,8 @@ class CaneModel:
                  merge_m: float = 0.03, max_turn_deg: float = 45.0,
                  radius_weight_deg: float = 20.0, bridge_m: float = 0.15,
                  kink_deg: float = 60.0, max_diameter_m: float = 0.016,
-                 min_cane_m: float = 0.04):
+                 min_cane_m: float = 0.04, adopt_m: float = 0.10, adopt_turn_deg: float = 45.0,
+                 dup_m: float = 0.015, dup_share: float = 0.3):
         self.internode_m = internode_m
         self.vine_spacing_m = vine_spacing_m
         self.cordon_radius_m = cordon_radius_m
@@ -317,6 +321,10 @@ class CaneModel:
         self.kink_deg = kink_deg
         self.max_diameter_m = max_diameter_m
         self.min_cane_m = min_cane_m
+        self.adopt_m = adopt_m
+        self.adopt_turn_deg = adopt_turn_deg
+        self.dup_m = dup_m
+        self.dup_share = dup_share
         for k, (lo, hi) in self.RANGES.items():
             check_number("cane model", k, getattr(self, k), lo, hi)
 
@@ -370,19 +378,27 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
             # the part beyond a kink is another cane's: a fragment of its own
             pieces.append((k if j == 0 else None, nodes[a:b + 1], edges[a:b], rad[a:b],
                            parent if j == 0 else None, attached and j == 0))
+    if axis is not None:
+        for i, (k, nodes, edges, rad, parent, attached) in enumerate(pieces):
+            if attached or parent is not None:
+                continue
+            # a piece split off at a kink, or walked from a junction, may still end on the
+            # cordon: that end is its base
+            d, j = near.query(skel.nodes[[nodes[0], nodes[-1]]])
+            gap = d - cordon_r[j]
+            if min(gap) <= p.attach_m:
+                if gap[1] < gap[0]:
+                    nodes, edges, rad = nodes[::-1], edges[::-1], rad[::-1]
+                pieces[i] = (k, nodes, edges, rad, parent, True)
+    alias: dict[int, int] = {}
+    if p.adopt_m > 0:
+        pieces, alias = adopt_fragments(skel, pieces, bridge_m=p.adopt_m,
+                                        max_turn_deg=p.adopt_turn_deg)
     for k, nodes, edges, rad, parent, attached in pieces:
         poly = skel.nodes[nodes]
         rad = np.asarray(rad, np.float64)
         edges = np.asarray(edges, np.int64)
-        if not attached and parent is None and axis is not None:
-            # a piece split off at a kink, or walked from a junction, may still end on the
-            # cordon: that end is its base
-            d, j = near.query(poly[[0, -1]])
-            gap = d - cordon_r[j]
-            if min(gap) <= p.attach_m:
-                attached = True
-                if gap[1] < gap[0]:
-                    poly, rad, edges = poly[::-1], rad[::-1], edges[::-1]
+        parent = alias.get(parent, parent) if parent is not None else None
         if attached and parent is None and axis is not None:
             # a cane starts on the cordon's axis (as the truth's do): the skeleton joins it
             # at the wood's surface or short of it, so its first direction is followed back
@@ -407,7 +423,18 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
                           attached=bool(attached) and (parent is None or pid is not None),
                           source_vine=source, polyline=poly, radius=rad, edges=edges,
                           internode_m=p.internode_m))
+    duplicates = 0
+    if p.dup_share < 1 and len(canes) > 1:
+        parents = {c.parent for c in canes if c.parent is not None}
+        flags = duplicate_tracks([c.polyline for c in canes], dup_m=p.dup_m,
+                                 dup_share=p.dup_share,
+                                 keep=np.array([c.id in parents for c in canes]))
+        duplicates = int(flags.sum())
+        kept = [c for c, f in zip(canes, flags) if not f]
+        renum = {c.id: i for i, c in enumerate(kept)}  # parents are never flagged
+        canes = [replace(c, id=renum[c.id], parent=None if c.parent is None else renum[c.parent])
+                 for c in kept]
     params = {**p.get_params(), "labels": points is not None and classes is not None}
     return VineCanes(scan_id=scan_id, canes=canes, cuts=[], cordon_extent_x=(lo, hi),
                      cordon_z_m=z, trunk_x_m=trunk_x, params=params, dropped_short=dropped,
-                     dropped_thick=thick)
+                     dropped_thick=thick, dropped_duplicate=duplicates)

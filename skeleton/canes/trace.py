@@ -23,7 +23,8 @@ from vinedata.geometry import arc_lengths, points_at_arc
 from skeleton.model import Skeleton
 
 __all__ = ["Branch", "branches", "drop_barbs", "greedy_pairs", "pair_junctions", "bridge_gaps",
-           "trace_canes", "split_kinks"]
+           "trace_canes", "split_kinks", "adopt_fragments",
+           "duplicate_tracks"]
 
 # ---- step 4: branches ---------------------------------------------------------------------
 @dataclass
@@ -439,3 +440,112 @@ def split_kinks(nodes_xyz: np.ndarray, kink_deg: float = 60.0, reach_m: float = 
         if not cuts or acc[i] - acc[cuts[-1]] > reach_m:
             cuts.append(int(i))
     return cuts
+
+
+def adopt_fragments(skel: Skeleton, pieces: list[tuple], bridge_m: float = 0.15,
+                    max_turn_deg: float = 45.0, reach_m: float = 0.04, touch_m: float = 0.02
+                    ) -> tuple[list[tuple], dict[int, int]]:
+    """Append each fragment (no base seen) to the cane whose tip it goes on from.
+
+    Where the skeleton breaks a cane (occlusion, stereo noise, a crossing the walk turned
+    at), its base part ends short and the rest is traced as a fragment starting a few
+    centimetres on. A fragment end within `bridge_m` of a cane's tip is joined to it when
+    the fragment leaves in the tip's direction (turn within `max_turn_deg`) and, for gaps
+    over `touch_m`, the gap itself runs along both; nearest and straightest first, one
+    fragment per tip, repeated so a cane can take a chain of them. Unlike `bridge_gaps`
+    (free ends of the cane graph), this also joins ends that stop at a junction.
+
+    `pieces`: (trace index or None, nodes, edges, radii, parent, attached) per piece, as
+    `decompose._run` builds them (fragments: parent None and not attached). Returns the
+    pieces left and {adopted fragment's trace index: its adopter's}, for laterals' parents.
+    """
+    pieces = [list(p) for p in pieces]
+    alias: dict[int, int] = {}
+    cos_max = np.cos(np.radians(max_turn_deg))
+    alive = np.ones(len(pieces), bool)
+    xyz = skel.nodes
+    for _ in range(len(pieces)):
+        tips = [i for i in range(len(pieces)) if alive[i] and len(pieces[i][1]) >= 2
+                and (pieces[i][5] or pieces[i][4] is not None)]
+        frags = [j for j in range(len(pieces)) if alive[j] and len(pieces[j][1]) >= 2
+                 and not pieces[j][5] and pieces[j][4] is None]
+        if not tips or not frags:
+            break
+        ends = np.array([xyz[pieces[j][1][s]] for j in frags for s in (0, -1)])
+        tree = cKDTree(ends)
+        cand = []
+        for i in tips:
+            nodes = pieces[i][1]
+            tip = xyz[nodes[-1]]
+            out = -_direction(skel, nodes, True, reach_m)
+            for e in tree.query_ball_point(tip, bridge_m):
+                j, tail = frags[e // 2], e % 2 == 1
+                fin = _direction(skel, pieces[j][1], tail, reach_m)
+                if out @ fin < cos_max:
+                    continue
+                gap = ends[e] - tip
+                d = float(np.linalg.norm(gap))
+                if d > touch_m and ((gap @ out) / d < cos_max or (gap @ fin) / d < cos_max):
+                    continue
+                # centimetres of gap plus the turn (in degrees over 10): nearest, straightest
+                turn = float(np.degrees(np.arccos(np.clip(out @ fin, -1.0, 1.0))))
+                cand.append((100 * d + turn / 10, i, (j, tail)))
+        taken_f: set[int] = set()
+        joined = 0
+        for _, i, (j, tail) in sorted(cand, key=lambda c: c[0]):
+            if not alive[i] or not alive[j] or j in taken_f or i in taken_f or i == j:
+                continue
+            k, nodes, edges, rad, parent, attached = pieces[j]
+            if tail:
+                nodes, edges, rad = nodes[::-1], edges[::-1], rad[::-1]
+            a = pieces[i]
+            bridge_r = 0.5 * (float(a[3][-1]) + float(rad[0]))
+            a[1] = list(a[1]) + list(nodes)
+            a[2] = list(a[2]) + [-1] + list(edges)
+            a[3] = list(a[3]) + [bridge_r] + list(rad)
+            alive[j] = False
+            taken_f |= {i, j}  # one join per tip a round: its new tip is looked at next
+            if k is not None and a[0] is not None:
+                alias[k] = a[0]
+            joined += 1
+        if not joined:
+            break
+    # an alias of an alias resolves to the piece that holds both
+    for k in list(alias):
+        while alias[k] in alias:
+            alias[k] = alias[alias[k]]
+    return [tuple(p) for p, ok in zip(pieces, alive) if ok], alias
+
+
+def duplicate_tracks(polylines: list[np.ndarray], dup_m: float = 0.015, dup_share: float = 0.3,
+                     keep: np.ndarray | None = None, step_m: float = 0.005) -> np.ndarray:
+    """Flags of the canes that are the same wood as a longer cane, traced a second time.
+
+    A stereo cloud can hold a cane twice (two views' surfaces a few millimetres apart,
+    never merged by registration) and the skeleton then carries a second strand beside the
+    first; traced, it is a short cane running alongside a longer one. A cane with at least
+    `dup_share` of its length within `dup_m` of one longer cane is flagged; `keep` (e.g.
+    canes other canes grow from) are never flagged. Length-weighted (samples `step_m` apart).
+    """
+    from vinedata.geometry import sample_segments
+
+    n = len(polylines)
+    flags = np.zeros(n, bool)
+    if n < 2:
+        return flags
+    samples = [sample_segments(p[:-1], p[1:], step_m, midpoints=True)[0] for p in polylines]
+    length = np.array([np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in polylines])
+    owner = np.concatenate([np.full(len(s), i) for i, s in enumerate(samples)])
+    tree = cKDTree(np.concatenate(samples))
+    for i in np.argsort(length):  # shortest first: the longer cane of a pair survives
+        if (keep is not None and keep[i]) or not len(samples[i]):
+            continue
+        hits = np.zeros(n)
+        for nb in tree.query_ball_point(samples[i], dup_m):
+            others = np.unique(owner[nb])
+            hits[others] += 1
+        hits[i] = 0
+        hits[(length <= length[i]) | flags] = 0  # only a longer cane, still standing
+        if hits.max() >= dup_share * len(samples[i]):
+            flags[i] = True
+    return flags
