@@ -273,6 +273,30 @@ def test_a_fragment_beyond_a_crossing_is_adopted_by_the_cane_it_goes_on_from():
     assert len(vc70.canes) == 3 and sum(not c.attached for c in vc70.canes) == 1
 
 
+def test_adoption_takes_a_lateral_by_its_base_never_by_its_tip():
+    """Pieces on a straight line: cane A (attached) to x = 0.3; a lateral L of cane P starts
+    at A's tip node and goes straight on; a lateral M of P ends 2 cm past L's tip."""
+    from skeleton.canes.trace import adopt_fragments
+
+    xs = np.round(np.arange(0.0, 0.92, 0.02), 3)
+    nodes = np.c_[xs, np.zeros_like(xs), np.full_like(xs, 2.0)]
+    sk = Skeleton.from_graph(nodes, np.c_[np.arange(len(xs) - 1), np.arange(1, len(xs))],
+                             np.full(len(xs) - 1, 0.004))
+    ix = {x: i for i, x in enumerate(xs)}
+    run = lambda a, b: list(range(ix[a], ix[b] + 1))
+    def piece(k, ns, parent, attached):
+        return (k, ns, list(range(ns[0], ns[-1])), [0.004] * (len(ns) - 1), parent, attached)
+    A = piece(0, run(0.0, 0.3), None, True)
+    L = piece(2, run(0.3, 0.6), 1, True)
+    M = piece(3, run(0.62, 0.9)[::-1], 1, True)  # its base at x = 0.9, its tip faces L's
+    out, alias = adopt_fragments(sk, [A, L, M], bridge_m=0.1)
+    assert len(out) == 2 and alias == {2: 0}
+    a = next(p for p in out if p[0] == 0)
+    assert a[1] == run(0.0, 0.6)  # L appended without a doubled node or a bridge
+    assert -1 not in a[2] and len(a[3]) == len(a[1]) - 1
+    assert any(p[0] == 3 for p in out)  # M: a lateral's tip is not a place to join
+
+
 def test_a_second_track_beside_a_cane_is_dropped_as_a_duplicate():
     """Cane B traced twice near its base: a 20 cm strand from the cordon 8 mm beside it."""
     b, canes, _ = build_vine()

@@ -449,15 +449,17 @@ def adopt_fragments(skel: Skeleton, pieces: list[tuple], bridge_m: float = 0.15,
 
     Where the skeleton breaks a cane (occlusion, stereo noise, a crossing the walk turned
     at), its base part ends short and the rest is traced as a fragment starting a few
-    centimetres on. A fragment end within `bridge_m` of a cane's tip is joined to it when
+    centimetres on, or as a lateral of a cane it touches there. A fragment end (or a
+    lateral's base) within `bridge_m` of a cane's tip is joined to it when
     the fragment leaves in the tip's direction (turn within `max_turn_deg`) and, for gaps
     over `touch_m`, the gap itself runs along both; nearest and straightest first, one
     fragment per tip, repeated so a cane can take a chain of them. Unlike `bridge_gaps`
     (free ends of the cane graph), this also joins ends that stop at a junction.
 
     `pieces`: (trace index or None, nodes, edges, radii, parent, attached) per piece, as
-    `decompose._run` builds them (fragments: parent None and not attached). Returns the
-    pieces left and {adopted fragment's trace index: its adopter's}, for laterals' parents.
+    `decompose._run` builds them (fragments: parent None and not attached; laterals:
+    parent set). Returns the pieces left and {adopted piece's trace index: its adopter's},
+    for the parents of laterals.
     """
     pieces = [list(p) for p in pieces]
     alias: dict[int, int] = {}
@@ -467,8 +469,10 @@ def adopt_fragments(skel: Skeleton, pieces: list[tuple], bridge_m: float = 0.15,
     for _ in range(len(pieces)):
         tips = [i for i in range(len(pieces)) if alive[i] and len(pieces[i][1]) >= 2
                 and (pieces[i][5] or pieces[i][4] is not None)]
+        # fragments (either end) and laterals (by their base: one that leaves straight on
+        # from a cane's tip is that cane going on, not a side shoot of the cane it touches)
         frags = [j for j in range(len(pieces)) if alive[j] and len(pieces[j][1]) >= 2
-                 and not pieces[j][5] and pieces[j][4] is None]
+                 and (pieces[j][4] is not None or not pieces[j][5])]
         if not tips or not frags:
             break
         ends = np.array([xyz[pieces[j][1][s]] for j in frags for s in (0, -1)])
@@ -480,6 +484,9 @@ def adopt_fragments(skel: Skeleton, pieces: list[tuple], bridge_m: float = 0.15,
             out = -_direction(skel, nodes, True, reach_m)
             for e in tree.query_ball_point(tip, bridge_m):
                 j, tail = frags[e // 2], e % 2 == 1
+                if j == i or (tail and pieces[j][4] is not None) or \
+                        (pieces[i][4] is not None and pieces[i][4] == pieces[j][0]):
+                    continue  # itself, a lateral's free end, the cane the tip grows from
                 fin = _direction(skel, pieces[j][1], tail, reach_m)
                 if out @ fin < cos_max:
                     continue
@@ -499,10 +506,14 @@ def adopt_fragments(skel: Skeleton, pieces: list[tuple], bridge_m: float = 0.15,
             if tail:
                 nodes, edges, rad = nodes[::-1], edges[::-1], rad[::-1]
             a = pieces[i]
-            bridge_r = 0.5 * (float(a[3][-1]) + float(rad[0]))
-            a[1] = list(a[1]) + list(nodes)
-            a[2] = list(a[2]) + [-1] + list(edges)
-            a[3] = list(a[3]) + [bridge_r] + list(rad)
+            if nodes[0] == a[1][-1]:  # they share the tip's node: no gap to bridge
+                a[1] = list(a[1]) + list(nodes[1:])
+                a[2] = list(a[2]) + list(edges)
+                a[3] = list(a[3]) + list(rad)
+            else:
+                a[1] = list(a[1]) + list(nodes)
+                a[2] = list(a[2]) + [-1] + list(edges)
+                a[3] = list(a[3]) + [0.5 * (float(a[3][-1]) + float(rad[0]))] + list(rad)
             alive[j] = False
             taken_f |= {i, j}  # one join per tip a round: its new tip is looked at next
             if k is not None and a[0] is not None:
