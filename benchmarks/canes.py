@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/canes.py [--work DIR] [--preset small] [--scans 12]
         [--seed 4242] [--rows realistic,depth,oracle] [--folds 100] [--workers 2]
-        [--json OUT.json]
+        [--steps] [--json OUT.json]
 
 Rows (what the clouds and skeletons were built from, as in benchmarks/realistic.py):
 
@@ -23,6 +23,9 @@ Vigor: the five-feature model against the same five plus the attributed-cane fea
 (`skeleton.canes.vigor.pruned_cane_volume_m3`: Σ π r² L over this vine's canes beyond the
 spur rule's cuts) on the same `--folds` random 70/30 splits: mean test R² of each, the
 per-split difference (mean ± std) and the pooled R².
+
+`--steps` adds, per row, the cane scores with each of the model's tracing steps
+(`adopt_fragments`, `duplicate_tracks`) on and off, on the same skeletons.
 
 Files: `--work DIR` holds (or receives) synth.h5, masks.h5, clouds_<row>.h5 and
 skeletons_<row>.h5; files already there are reused (benchmarks/realistic.py --keep DIR
@@ -110,6 +113,35 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
     return out
 
 
+# the cane model's tracing steps of 2026-12-22, each on and off (docs/canes.md)
+STEP_VARIANTS = {"neither": {"adopt_m": 0.0, "dup_share": 1.0},
+                 "adopt_fragments": {"dup_share": 1.0},
+                 "duplicate_tracks": {"adopt_m": 0.0},
+                 "both (the default)": {}}
+
+
+def step_ablation(work: Path, row: str) -> dict:
+    """Cane instance scores of the model with each tracing step on and off, on one row."""
+    from skeleton.canes import CaneModel
+    from skeleton.canes.truth import score_canes, summarize_cane_metrics
+    from skeleton.io import load_batch_skeleton
+    from vinedata.clouds.file import cloud_scan_ids, load_scan_cloud
+    from vinedata.store import VineFile
+
+    clouds, skels = work / f"clouds_{row}.h5", work / f"skeletons_{row}.h5"
+    inputs = []
+    with VineFile(work / "synth.h5") as vf:
+        for sid in cloud_scan_ids(clouds):
+            cloud = load_scan_cloud(clouds, sid)
+            keep = np.isin(cloud.classes, (F.CANE, F.CORDON))
+            inputs.append((sid, load_batch_skeleton(skels, sid, "graph"),
+                           np.asarray(cloud.points[keep], np.float64), cloud.classes[keep],
+                           vf.scan(sid).truth_skeleton()))
+    return {name: summarize_cane_metrics([
+        score_canes(sk, pts, cls, truth, CaneModel(**kw), scan_id=sid)[0]
+        for sid, sk, pts, cls, truth in inputs]) for name, kw in STEP_VARIANTS.items()}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--work", help="folder of the input files (made when missing)")
@@ -119,6 +151,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rows", default=",".join(ROWS))
     ap.add_argument("--folds", type=int, default=100)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--steps", action="store_true",
+                    help="also score the cane model with each tracing step on and off")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     rows = parse_rows(ap, a.rows, ROWS)
@@ -132,6 +166,9 @@ def main(argv=None) -> int:
             row_files(r, ROWS[r], dataset, masks, work, a.workers, reuse=True)
         print(f"inputs ready in {time.perf_counter() - t0:.0f} s ({work})", file=sys.stderr)
         res = {r: run_row(work, r, a.folds, a.seed, a.workers) for r in rows}
+        if a.steps:
+            for r in rows:
+                res[r]["steps"] = step_ablation(work, r)
     head = ("| row | scans | cane P | cane R | cane F1 | attribution | length err (seen) | "
             "length err (full) | length err (attached) | diameter err mm | spur cut err cm | cut recall | "
             "balanced cut err cm | s/scan | vigor R² five | five + canes | gain (mean ± std) | "
@@ -154,6 +191,14 @@ def main(argv=None) -> int:
                  f"{g['r2_gain_whole_mean']:+.3f} ± {g['r2_gain_whole_std']:.3f} | "
                  f"{g['attributed canes (whole) alone']['r2_mean']:.3f} | "
                  f"{g['cane voxels alone']['r2_mean']:.3f} |" if g else "- | - | - | - | - | - | - |"))
+    if a.steps:
+        print("\n| row | tracing steps | cane P | cane R | cane F1 | length err (seen) | "
+              "length err (attached) |")
+        print("|" + " --- |" * 7)
+        for r, v in res.items():
+            for name, c in v["steps"].items():
+                print(f"| {r} | {name} | {c['precision']:.3f} | {c['recall']:.3f} | {c['f1']:.3f} | "
+                      f"{c['median_length_error']:.1%} | {c['median_length_error_attached']:.1%} |")
     if a.json:
         Path(a.json).write_text(F.encode_json(res, strict=True, indent=1) + "\n")
     return 0
