@@ -25,7 +25,7 @@ spur rule's cuts) on the same `--folds` random 70/30 splits: mean test R² of ea
 per-split difference (mean ± std) and the pooled R².
 
 `--steps` adds, per row, the cane scores with each of the model's tracing steps
-(`adopt_fragments`, `duplicate_tracks`) on and off, on the same skeletons.
+(`adopt_fragments`, `duplicate_tracks`, `stubs`) on and off, on the same skeletons.
 
 Files: `--work DIR` holds (or receives) synth.h5, masks.h5, clouds_<row>.h5 and
 skeletons_<row>.h5; files already there are reused (benchmarks/realistic.py --keep DIR
@@ -113,11 +113,15 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
     return out
 
 
-# the cane model's tracing steps of 2026-12-22, each on and off (docs/canes.md)
-STEP_VARIANTS = {"neither": {"adopt_m": 0.0, "dup_share": 1.0},
-                 "adopt_fragments": {"dup_share": 1.0},
-                 "duplicate_tracks": {"adopt_m": 0.0},
-                 "both (the default)": {}}
+# the cane model's tracing steps of 2026-12-22, each on and off (docs/canes.md); the
+# values turned on are the defaults
+_OFF = {"adopt_m": 0.0, "dup_share": 1.0, "stub_m": 0.0}
+STEP_VARIANTS = {"none": _OFF,
+                 "adopt_fragments": {**_OFF, "adopt_m": 0.10},
+                 "duplicate_tracks": {**_OFF, "dup_share": 0.3},
+                 "stubs": {**_OFF, "stub_m": 0.2},
+                 "adopt_fragments + duplicate_tracks": {"stub_m": 0.0},
+                 "all three (the default)": {}}
 
 
 def step_ablation(work: Path, row: str) -> dict:

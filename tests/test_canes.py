@@ -227,23 +227,25 @@ def test_a_cane_base_is_found_on_the_cordon_axis_not_on_the_bump_where_canes_joi
     assert left[:, 0].min() < -0.98 and np.diff(np.sort(left[:, 0])).max() <= 0.01 + 1e-9
 
 
-def occluded_behind_a_crossing(turn_deg: float = 0.0):
+def occluded_behind_a_crossing(turn_deg: float = 0.0, tip=(0.3, -0.1, 1.95), beyond: bool = True):
     """Cane G leaves the right arm and stops where cane H crosses in front of it (the tip
-    is a node of H); G goes on 3 cm beyond H, turned by `turn_deg` about the row axis."""
+    is a node of H); G goes on 3 cm beyond H (unless not `beyond`), turned by `turn_deg`
+    about the row axis."""
     b = Builder()
     ti = b.path(line([0.05, 0, 0.0], [0.05, 0, 1.7], 0.05), 0.03, F.CORDON, 1)
     left = line([0.05, 0, 1.7], [-1.0, 0, 1.7])
     b.path(left, 0.02, F.CORDON, 2, start=ti[-1])
     right = line([0.05, 0, 1.7], [1.0, 0, 1.7])
     ri = b.path(right, 0.02, F.CORDON, 3, start=ti[-1])
-    tip = np.array([0.3, -0.1, 1.95])
+    tip = np.array(tip, float)
     g = line(on_arm(right, 0.3), tip)
     gi = b.path(g, 0.004, F.CANE, 10, start=arm_index(ri, right, 0.3))
     u = (tip - g[0]) / np.linalg.norm(tip - g[0])
     t = np.radians(turn_deg)
     rot = np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
     g2 = line(tip + 0.03 * u, tip + 0.03 * u + 0.4 * (rot @ u))
-    b.path(g2, 0.004, F.CANE, 10)
+    if beyond:
+        b.path(g2, 0.004, F.CANE, 10)
     h0 = on_arm(right, 0.8)
     hi = b.path(line(h0, tip), 0.0045, F.CANE, 11, start=arm_index(ri, right, 0.8))
     # H passes through G's tip node: its first half ends there, its second leaves from it
@@ -271,6 +273,29 @@ def test_a_fragment_beyond_a_crossing_is_adopted_by_the_cane_it_goes_on_from():
     # a piece that leaves at 70 degrees is another cane's: not adopted
     vc70 = CaneModel().run(occluded_behind_a_crossing(70.0)[0].skeleton(), scan_id="v")
     assert len(vc70.canes) == 3 and sum(not c.attached for c in vc70.canes) == 1
+
+
+def test_a_short_cane_ending_in_a_junction_is_a_stub_not_a_cane():
+    """G rises 13 cm from the arm to where H crosses, and nothing goes on beyond H."""
+    b, g = occluded_behind_a_crossing(tip=(0.3, -0.05, 1.82), beyond=False)
+    sk = b.skeleton()
+    vc = CaneModel().run(sk, scan_id="v")
+    assert len(vc.canes) == 1 and vc.dropped_stub == 1  # H only
+    assert np.linalg.norm(vc.canes[0].base - [0.8, 0, 1.7]) < 0.02
+    kept = CaneModel(stub_m=0.0).run(sk, scan_id="v")
+    assert len(kept.canes) == 2 and kept.dropped_stub == 0
+    # the same short cane with a free tip (H passes 5 cm beyond it) is a cane
+    b2 = Builder()
+    ti = b2.path(line([0.05, 0, 0.0], [0.05, 0, 1.7], 0.05), 0.03, F.CORDON, 1)
+    b2.path(line([0.05, 0, 1.7], [-1.0, 0, 1.7]), 0.02, F.CORDON, 2, start=ti[-1])
+    right = line([0.05, 0, 1.7], [1.0, 0, 1.7])
+    ri = b2.path(right, 0.02, F.CORDON, 3, start=ti[-1])
+    b2.path(line(on_arm(right, 0.3), [0.3, -0.05, 1.82]), 0.004, F.CANE, 10,
+            start=arm_index(ri, right, 0.3))
+    b2.path(line(on_arm(right, 0.8), [0.2, -0.1, 2.1]), 0.0045, F.CANE, 11,
+            start=arm_index(ri, right, 0.8))
+    free = CaneModel().run(b2.skeleton(), scan_id="v")
+    assert len(free.canes) == 2 and free.dropped_stub == 0
 
 
 def test_adoption_takes_a_lateral_by_its_base_never_by_its_tip():

@@ -37,7 +37,7 @@ from skeleton.canes.trace import (adopt_fragments, bridge_gaps, branches, drop_b
                                   duplicate_tracks, pair_junctions, split_kinks, trace_canes)
 from skeleton.model import Skeleton
 
-__all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent",
+__all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent", "stubs",
            "branches", "base_nodes", "cordon_axis", "base_on_axis", "trace_canes", "attribute",
            "CONCORD_INTERNODE_M", "CONCORD_VINE_SPACING_M"]
 
@@ -255,6 +255,19 @@ def cordon_axis(skel: Skeleton, cordon: np.ndarray, arms: np.ndarray | None = No
 
 
 # ---- step 7: attribution ------------------------------------------------------------------
+def stubs(canes: list[Cane], tip_degree: np.ndarray, stub_m: float = 0.2) -> np.ndarray:
+    """Flags of the canes that are a cane's first centimetres with its way on lost.
+
+    A cane from the cordon shorter than `stub_m` whose tip is a junction of the skeleton
+    does not end there: its wood goes on through the junction along a path the tracing
+    could not tell from the other canes meeting there (nothing joined it back). Its length,
+    node count and source are unknown, so it is not reported as a cane. Canes with a free
+    tip (a short cane, or one whose far part is occluded) stay.
+    """
+    return np.array([c.attached and c.parent is None and c.length_m < stub_m and d >= 3
+                     for c, d in zip(canes, tip_degree)], bool)
+
+
 def attribute(base: np.ndarray, extent: tuple[float, float]) -> int:
     """This vine when the base lies within the cordon's extent along the row, else the side.
 
@@ -296,7 +309,7 @@ class CaneModel:
               "max_turn_deg": (5.0, 120.0), "radius_weight_deg": (0.0, 200.0),
               "bridge_m": (0.0, 0.5), "kink_deg": (10.0, 180.0), "max_diameter_m": (0.002, 0.1),
               "min_cane_m": (0.0, 0.5), "adopt_m": (0.0, 0.5), "adopt_turn_deg": (5.0, 120.0),
-              "dup_m": (0.0, 0.1), "dup_share": (0.0, 1.0)}
+              "dup_m": (0.0, 0.1), "dup_share": (0.0, 1.0), "stub_m": (0.0, 1.0)}
 
     def __init__(self, internode_m: float = CONCORD_INTERNODE_M,
                  vine_spacing_m: float = CONCORD_VINE_SPACING_M, cordon_radius_m: float = 0.009,
@@ -306,7 +319,7 @@ class CaneModel:
                  radius_weight_deg: float = 20.0, bridge_m: float = 0.15,
                  kink_deg: float = 60.0, max_diameter_m: float = 0.016,
                  min_cane_m: float = 0.04, adopt_m: float = 0.10, adopt_turn_deg: float = 45.0,
-                 dup_m: float = 0.015, dup_share: float = 0.3):
+                 dup_m: float = 0.015, dup_share: float = 0.3, stub_m: float = 0.2):
         self.internode_m = internode_m
         self.vine_spacing_m = vine_spacing_m
         self.cordon_radius_m = cordon_radius_m
@@ -325,6 +338,7 @@ class CaneModel:
         self.adopt_turn_deg = adopt_turn_deg
         self.dup_m = dup_m
         self.dup_share = dup_share
+        self.stub_m = stub_m
         for k, (lo, hi) in self.RANGES.items():
             check_number("cane model", k, getattr(self, k), lo, hi)
 
@@ -371,6 +385,7 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
     new_id: dict[int, int] = {}
     dropped = thick = 0
     pieces = []
+    tip_degree: list[int] = []  # per cane, the skeleton degree of its tip's node
     for k, (nodes, edges, rad, parent, attached) in enumerate(traced):
         cut = split_kinks(skel.nodes[nodes], p.kink_deg) if p.kink_deg < 180 else []
         bounds = [0, *cut, len(nodes) - 1]
@@ -419,22 +434,24 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
         source = canes[pid].source_vine if pid is not None else attribute(poly[0], (lo, hi))
         if k is not None:
             new_id[k] = len(canes)
+        tip_degree.append(int(deg[nodes[-1]]))
         canes.append(Cane(id=len(canes), parent=pid,
                           attached=bool(attached) and (parent is None or pid is not None),
                           source_vine=source, polyline=poly, radius=rad, edges=edges,
                           internode_m=p.internode_m))
-    duplicates = 0
+    parents = np.array([c.id in {d.parent for d in canes} for c in canes], bool)
+    dup = np.zeros(len(canes), bool)
     if p.dup_share < 1 and len(canes) > 1:
-        parents = {c.parent for c in canes if c.parent is not None}
-        flags = duplicate_tracks([c.polyline for c in canes], dup_m=p.dup_m,
-                                 dup_share=p.dup_share,
-                                 keep=np.array([c.id in parents for c in canes]))
-        duplicates = int(flags.sum())
-        kept = [c for c, f in zip(canes, flags) if not f]
-        renum = {c.id: i for i, c in enumerate(kept)}  # parents are never flagged
+        dup = duplicate_tracks([c.polyline for c in canes], dup_m=p.dup_m,
+                               dup_share=p.dup_share, keep=parents)
+    stub = stubs(canes, np.array(tip_degree, np.int64), p.stub_m) & ~parents & ~dup
+    if dup.any() or stub.any():
+        kept = [c for c, f in zip(canes, dup | stub) if not f]
+        renum = {c.id: i for i, c in enumerate(kept)}  # parents are never dropped
         canes = [replace(c, id=renum[c.id], parent=None if c.parent is None else renum[c.parent])
                  for c in kept]
     params = {**p.get_params(), "labels": points is not None and classes is not None}
     return VineCanes(scan_id=scan_id, canes=canes, cuts=[], cordon_extent_x=(lo, hi),
                      cordon_z_m=z, trunk_x_m=trunk_x, params=params, dropped_short=dropped,
-                     dropped_thick=thick, dropped_duplicate=duplicates)
+                     dropped_thick=thick, dropped_duplicate=int(dup.sum()),
+                     dropped_stub=int(stub.sum()))

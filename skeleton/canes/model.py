@@ -155,6 +155,7 @@ class VineCanes:
     dropped_short: int = 0  # traced pieces shorter than the minimum cane length
     dropped_thick: int = 0  # traced pieces thicker than a cane
     dropped_duplicate: int = 0  # canes that were a longer cane's wood traced twice
+    dropped_stub: int = 0  # short canes from the cordon ending in a junction (way on lost)
 
     def own(self) -> list[Cane]:
         return [c for c in self.canes if c.source_vine == THIS_VINE]
@@ -170,7 +171,7 @@ class VineCanes:
                 "cuts": len(self.cuts), "kept_nodes": int(sum(c.keep_nodes for c in self.cuts)),
                 "cordon_extent_x": [round(v, 3) for v in self.cordon_extent_x],
                 "dropped_short": self.dropped_short, "dropped_thick": self.dropped_thick,
-                "dropped_duplicate": self.dropped_duplicate}
+                "dropped_duplicate": self.dropped_duplicate, "dropped_stub": self.dropped_stub}
 
     def as_dict(self) -> dict:
         return {"schema": SCHEMA, "version": SCHEMA_VERSION, "scan": self.scan_id,
