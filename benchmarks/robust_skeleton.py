@@ -15,7 +15,8 @@ within 3 cm (`skeleton.evaluate.truth`). `--synth` adds the true skeletons of sy
 Variants: `graph` (ours, the default), `graph-paper` (the paper's choices:
 `skeleton.methods.PAPER`), `graph-nocycles`, `graph` with the paper's cycle closure (any
 two leaves, `loop_angle_deg=180`), and `graph` without `axis_nodes`
-(`axis_radius_m=0`), without radius debiasing (`debias=False`), without pruning of
+(`axis_radius_m=0`), with `axis_nodes`' fixed circle-fit tolerance instead of the one the
+cloud's noise sets (`axis_noise_rms=0`), without radius debiasing (`debias=False`), without pruning of
 redundant edges, without gap bridges (`bridge_m=0`).
 """
 
@@ -41,6 +42,7 @@ VARIANTS = {"graph": ("graph", {}), "graph-paper": ("graph-paper", {}),
             "graph-nocycles": ("graph-nocycles", {}),
             "graph, paper's closure": ("graph", {"loop_angle_deg": 180.0}),
             "graph, no axis_nodes": ("graph", {"axis_radius_m": 0.0}),
+            "graph, fixed shell RMS": ("graph", {"axis_noise_rms": 0.0}),
             "graph, no debias": ("graph", {"debias": False}),
             "graph, no pruning": ("graph", {"prune_redundant": False}),
             "graph, no bridges": ("graph", {"bridge_m": 0.0})}

@@ -208,6 +208,29 @@ def test_axis_nodes_moves_a_trunks_half_shell_onto_its_axis_under_noise():
     assert np.array_equal(moved[~ok], nodes[~ok])
 
 
+def test_shell_rms_ratio_follows_the_noise_the_shells_show():
+    quiet = np.r_[np.full(75, 0.05), np.full(25, 0.30)]  # shells at 0.05, chance canes at 0.3
+    assert refine.shell_rms_ratio(quiet) == 0.15  # 2 x 0.05 is below the fixed ratio
+    noisy = np.r_[np.full(75, 0.12), np.full(25, 0.30)]
+    assert np.isclose(refine.shell_rms_ratio(noisy), 0.24)
+    assert refine.shell_rms_ratio(np.full(100, 0.4)) == 0.3  # capped
+    assert refine.shell_rms_ratio(noisy, noise_rms=0.0) == 0.15  # off
+    assert refine.shell_rms_ratio(noisy[:19]) == 0.15  # too few candidates to measure
+
+
+def test_axis_nodes_centres_a_cordon_whose_shell_the_noise_thickens():
+    # a 14 mm cordon under 3 mm noise fits its circles to ~0.17 of its radius: the fixed
+    # 0.15 leaves its nodes on the surface, the ratio measured on the cloud moves them
+    cordon = join(polyline(line([0, 0, 1.0], [0.8, 0, 1.0], 11), 0.014))
+    pts = sample_visible(cordon, seed=2, noise_m=0.003).astype(float)
+    nodes, counts = paper.voxel_downsample(pts, 0.015)
+    _, fixed = refine.axis_nodes(nodes, counts, 0.015, noise_rms=0.0)
+    moved, ok = refine.axis_nodes(nodes, counts, 0.015)
+    assert fixed.mean() < 0.1 and ok.mean() > 0.7
+    off_axis = lambda p: np.hypot(p[:, 1], p[:, 2] - 1.0)
+    assert np.median(off_axis(moved)[ok]) < 0.004 < 0.012 < np.median(off_axis(nodes))
+
+
 def test_axis_nodes_leaves_canes_side_by_side_and_fanning_out_alone():
     # a thin cane, two canes 3 cm apart (two dots on a circle), and a flat fan of canes
     thin = polyline(line([0, 0, 1.0], [0.6, 0, 1.0]), 0.004)
@@ -426,13 +449,15 @@ def test_parameters_round_trip_and_are_what_the_skeleton_records():
     assert p.set_params(voxel_m=0.02) is p and p.voxel_m == 0.02
     truth = join(polyline(line([0, 0, 1.0], [0.5, 0, 1.0]), 0.005))
     sk = GraphSkeletonizer().run(sample_visible(truth, seed=1))
-    # the keys, values and order a skeleton file records (axis_radius_m and debias came with
-    # the thick-wood and noise steps; files written before them lack those two keys)
+    # the keys, values and order a skeleton file records (axis_radius_m, debias and
+    # axis_noise_rms came with the thick-wood and noise steps; files written before them
+    # lack those keys)
     assert list(sk.params.items()) == [
         ("method", "graph"), ("voxel_m", 0.015), ("neighbour_radius_m", 0.035),
         ("barb_length_m", 0.03), ("loop_length_m", 0.22), ("segment_m", 0.06),
         ("min_cluster_points", 8), ("min_cluster_m", 0.04), ("close_cycles", True),
-        ("loop_angle_deg", 45.0), ("axis_radius_m", 0.05), ("smooth_iterations", 0), ("prune_redundant", True), ("fit", "joint"),
+        ("loop_angle_deg", 45.0), ("axis_radius_m", 0.05), ("axis_noise_rms", 2.0),
+        ("smooth_iterations", 0), ("prune_redundant", True), ("fit", "joint"),
         ("radius_prior_m", 0.005), ("prior_factor", 0.05), ("smooth_factor", 0.1),
         ("debias", True), ("radius_min_m", 0.001), ("radius_max_m", 0.06), ("assign_m", 0.03),
         ("fit_points_per_segment", 48), ("fit_iterations", 5), ("huber_m", 0.002), ("bridge_m", 0.06), ("seed", 0)]

@@ -58,6 +58,10 @@ class GraphSkeletonizer(Skeletonizer):
         thick wood's visible half-shell onto its axis before the graph is built (50 mm; 0:
         off). Under 3 mm of noise and 5 % gaps it lifts F1 from 0.78 to 0.90 on
         `skeleton.tubes` vines (`benchmarks/robust_skeleton.py`, docs/skeleton.md).
+    axis_noise_rms : how much worse than `refine.axis_nodes`' fixed 0.15 of the radius a
+        shell's circle may fit where the cloud's noise thickens every shell (× the lower
+        quartile of the candidates' RMS / radius, at most 0.3; `refine.shell_rms_ratio`;
+        2.0; 0: the fixed ratio only). Under 3 mm of noise F1 0.903 -> 0.925.
     smooth_iterations : sheet smoothing (`refine.smooth_nodes`; 0, off: it costs cane recall).
     prune_redundant : drop topological edges that run inside a thicker branch's fitted tube.
     fit : "joint" (axis and radius, (d − r)²) or "line" (point-to-line only; on half-shell
@@ -84,13 +88,14 @@ class GraphSkeletonizer(Skeletonizer):
 
     method = "graph"
     positive = ("voxel_m", "neighbour_radius_m", "segment_m", "assign_m", "loop_angle_deg")
-    optional = ("axis_radius_m", "bridge_m")
+    optional = ("axis_radius_m", "axis_noise_rms", "bridge_m")
 
     def __init__(self, voxel_m: float = 0.015, neighbour_radius_m: float = 0.035,
                  barb_length_m: float = 0.03, loop_length_m: float = 0.22,
                  segment_m: float = 0.06, min_cluster_points: int = 8,
                  min_cluster_m: float = 0.04, close_cycles: bool = True,
                  loop_angle_deg: float = 45.0, axis_radius_m: float = 0.05,
+                 axis_noise_rms: float = 2.0,
                  smooth_iterations: int = 0, prune_redundant: bool = True, fit: str = "joint",
                  radius_prior_m: float = 0.005, prior_factor: float = 0.05,
                  smooth_factor: float = 0.1, debias: bool = True, radius_min_m: float = 0.001,
@@ -107,6 +112,7 @@ class GraphSkeletonizer(Skeletonizer):
         self.close_cycles = close_cycles
         self.loop_angle_deg = loop_angle_deg
         self.axis_radius_m = axis_radius_m
+        self.axis_noise_rms = axis_noise_rms
         self.smooth_iterations = smooth_iterations
         self.prune_redundant = prune_redundant
         self.fit = fit
@@ -165,7 +171,8 @@ def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Sk
         nodes, counts = voxel_downsample(pts, p.voxel_m)
     with timer("axis_nodes"):
         if p.axis_radius_m > 0:
-            nodes, _ = axis_nodes(nodes, counts, p.voxel_m, p.axis_radius_m)
+            nodes, _ = axis_nodes(nodes, counts, p.voxel_m, p.axis_radius_m,
+                                  noise_rms=p.axis_noise_rms)
     # §IV-C1: locally connected graph, MST per cluster, closing the cycles it broke
     with timer("radius_graph"):
         graph = radius_graph(nodes, p.neighbour_radius_m)

@@ -46,7 +46,8 @@ def sheet_nodes(nodes: np.ndarray, graph: csr_matrix, ratio: float = SHEET_RATIO
 def axis_nodes(nodes: np.ndarray, counts: np.ndarray, voxel_m: float, radius_m: float = 0.05,
                k: int = 40, min_radius_m: float | None = None, max_radius_m: float = 0.06,
                rms_ratio: float = 0.15, max_gap_deg: float = 60.0, elongation: float = 1.2,
-               depth_ratio: float = 0.15, shell_ratio: float = 0.3, slab_voxels: float = 0.75
+               depth_ratio: float = 0.15, shell_ratio: float = 0.3, slab_voxels: float = 0.75,
+               noise_rms: float = 2.0, max_rms_ratio: float = 0.3
                ) -> tuple[np.ndarray, np.ndarray]:
     """Move each voxel node of thick wood onto its wood's axis; (nodes, moved mask).
 
@@ -61,7 +62,11 @@ def axis_nodes(nodes: np.ndarray, counts: np.ndarray, voxel_m: float, radius_m: 
     neighbourhood really is a tube's shell:
 
     - a circle of radius in [min_radius_m, max_radius_m] (canes are thinner than a voxel,
-      their cross-section is a dot) fitted to within `rms_ratio` of its radius;
+      their cross-section is a dot) fitted to within `rms_ratio` of its radius, or within
+      what the cloud's noise leaves (`noise_rms` × the lower quartile of RMS / radius over
+      the nodes that pass every other test, at most `max_rms_ratio`; `noise_rms=0`: the
+      fixed ratio only): under 3 mm of noise a 1-2 cm cordon's shell fits to 0.12-0.15 of
+      its radius, so a fixed 0.15 left half of it as parallel paths on the surface;
     - the shell seen as one arc: no gap in it but the unseen back wider than `max_gap_deg`
       (two canes side by side are two dots on a circle, with two wide gaps);
     - elongated (first spread over `elongation` × the second) and with depth (third
@@ -76,22 +81,38 @@ def axis_nodes(nodes: np.ndarray, counts: np.ndarray, voxel_m: float, radius_m: 
         return nodes, np.zeros(n, bool)
     lo = 0.6 * voxel_m if min_radius_m is None else min_radius_m
     tree = cKDTree(nodes)
-    out, moved = nodes.copy(), np.zeros(n, bool)
+    centre, shape = np.empty_like(nodes), np.zeros(n, bool)
+    rel_rms = np.empty(n)
     # in blocks: a block's (nodes, k, 3) arrays stay a few tens of megabytes at 10 M points
     for s0 in range(0, n, _AXIS_BLOCK):
         sl = slice(s0, min(n, s0 + _AXIS_BLOCK))
-        out[sl], moved[sl] = _axis_block(nodes, counts, nodes[sl], tree, voxel_m, radius_m, k, lo,
-                                         max_radius_m, rms_ratio, max_gap_deg, elongation,
-                                         depth_ratio, shell_ratio, slab_voxels)
-    return out, moved
+        centre[sl], rel_rms[sl], shape[sl] = _axis_block(
+            nodes, counts, nodes[sl], tree, voxel_m, radius_m, k, lo, max_radius_m, max_gap_deg,
+            elongation, depth_ratio, shell_ratio, slab_voxels)
+    moved = shape & (rel_rms <= shell_rms_ratio(rel_rms[shape], rms_ratio, noise_rms,
+                                                max_rms_ratio))
+    return np.where(moved[:, None], centre, nodes), moved
+
+
+def shell_rms_ratio(rel_rms: np.ndarray, rms_ratio: float = 0.15, noise_rms: float = 2.0,
+                    max_rms_ratio: float = 0.3, min_nodes: int = 20) -> float:
+    """The circle-fit RMS (over radius) `axis_nodes` accepts: `rms_ratio`, or, where the
+    cloud's shells fit worse because of noise, `noise_rms` × the lower quartile of the
+    candidates' `rel_rms` (most candidates are thick wood, whose spread is the noise's; the
+    canes that pass the shape tests by chance fit at 0.25-0.35 and sit in the upper part),
+    never above `max_rms_ratio`. Fewer than `min_nodes` candidates: `rms_ratio`."""
+    if noise_rms <= 0 or len(rel_rms) < min_nodes:
+        return rms_ratio
+    return float(np.clip(noise_rms * np.percentile(rel_rms, 25), rms_ratio, max_rms_ratio))
 
 
 _AXIS_BLOCK = 1 << 14
 
 
-def _axis_block(nodes, counts, own, tree, voxel_m, radius_m, k, lo, max_radius_m, rms_ratio,
+def _axis_block(nodes, counts, own, tree, voxel_m, radius_m, k, lo, max_radius_m,
                 max_gap_deg, elongation, depth_ratio, shell_ratio, slab_voxels):
-    """`axis_nodes` for the nodes `own` (a block), against all nodes."""
+    """`axis_nodes` for the nodes `own` (a block), against all nodes: each node's circle
+    centre, its fit's RMS over the radius, and whether it passes the shape tests."""
     d, j = tree.query(own, k=min(k, len(nodes)), distance_upper_bound=radius_m, workers=-1)
     valid = np.isfinite(d)
     j = np.where(valid, j, 0)
@@ -120,14 +141,14 @@ def _axis_block(nodes, counts, own, tree, voxel_m, radius_m, k, lo, max_radius_m
     x0, y0, t0 = (np.einsum("ni,ni->n", own - mu, e) for e in (e1, e2, u))
     slab = valid & (np.abs(t - t0[:, None]) <= slab_voxels * voxel_m)
     span = np.where(slab, np.hypot(x - x0[:, None], y - y0[:, None]), 0.0).max(axis=1)
-    ok = ((nv >= 6) & (rad >= lo) & (rad <= max_radius_m) & (rms <= rms_ratio * rad)
+    ok = ((nv >= 6) & (rad >= lo) & (rad <= max_radius_m)
           & (gaps[:, -2] <= np.deg2rad(max_gap_deg))
           & (lam[:, 2] > elongation * lam[:, 1])
           & (np.sqrt(np.maximum(lam[:, 0], 0.0)) >= depth_ratio * rad)
           & (np.abs(np.hypot(x0 - cx, y0 - cy) - rad) <= shell_ratio * rad)
           & (slab.sum(axis=1) >= 3) & (span >= rad))
     centre = mu + cx[:, None] * e1 + cy[:, None] * e2 + t0[:, None] * u
-    return np.where(ok[:, None], centre, own), ok
+    return centre, rms / np.maximum(rad, 1e-12), ok
 
 
 def smooth_nodes(nodes: np.ndarray, counts: np.ndarray, graph: csr_matrix,
