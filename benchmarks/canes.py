@@ -22,7 +22,9 @@ the cane model on top of the skeleton.
 Vigor: the five-feature model against the same five plus the attributed-cane feature
 (`skeleton.canes.vigor.pruned_cane_volume_m3`: Σ π r² L over this vine's canes beyond the
 spur rule's cuts) on the same `--folds` random 70/30 splits: mean test R² of each, the
-per-split difference (mean ± std) and the pooled R².
+per-split difference (mean ± std) and the pooled R². Beside it, as oracle ablations, the
+same feature computed from the true canes: all of this vine's wood, and only the parts the
+cloud shows (what a perfect cane model could measure) — the feature's ceiling.
 
 `--steps` adds, per row, the cane scores with each of the model's tracing steps
 (`adopt_fragments`, `duplicate_tracks`, `stubs`) on and off, on the same skeletons.
@@ -72,7 +74,7 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
     predicted = dict(zip(table.scan_ids, pred))
     model = CaneModel()
     spur, balanced = SpurRule(), BalancedRule()
-    spur_rows, bal_rows, feat = [], [], {}
+    spur_rows, bal_rows, aligned_rows, feat = [], [], [], {}
     with VineFile(dataset) as vf:
         for sid in table.scan_ids:
             truth = vf.scan(sid).truth_skeleton()
@@ -82,13 +84,16 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
             sk = load_batch_skeleton(skels, sid, "graph")
             s, vc = score_canes(sk, pts, cls, truth, model, spur, scan_id=sid)
             spur_rows.append({"scan": sid, **s})
-            feat[sid] = (pruned_cane_volume_m3(vc), own_cane_volume_m3(vc))
+            aligned_rows.append(aligned_cane_metrics(sk, vc, pts, truth, model.internode_m, spur))
+            feat[sid] = (pruned_cane_volume_m3(vc), own_cane_volume_m3(vc),
+                         *true_cane_feature(truth, pts, model.internode_m, spur))
             if np.isfinite(predicted[sid]):
                 b, _ = score_canes(sk, pts, cls, truth, model, balanced,
                                    max(float(predicted[sid]), 0.0), scan_id=sid)
                 bal_rows.append(b)
     out = {"row": row, "scans": len(spur_rows),
            "canes": summarize_cane_metrics(spur_rows),
+           "canes_aligned": summarize_cane_metrics(aligned_rows),
            "seconds_per_scan": float(np.mean([r["seconds"] for r in spur_rows])),
            "seconds_per_scan_max": float(np.max([r["seconds"] for r in spur_rows])),
            "balanced_median_cut_error_m": summarize_cane_metrics(bal_rows).get("median_cut_error_m")
@@ -98,19 +103,66 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
         f2 = np.array([feat[s] for s in table.scan_ids])
         x6 = np.column_stack([table.X, f2[:, 0]])
         x6w = np.column_stack([table.X, f2[:, 1]])
+        x6t = np.column_stack([table.X, f2[:, 2]])
+        x6s = np.column_stack([table.X, f2[:, 3]])
         sc = evaluate_splits({"five": table.X, "five + attributed canes": x6,
                               "five + attributed canes (whole)": x6w,
                               "attributed canes alone": x6[:, -1:],
                               "attributed canes (whole) alone": x6w[:, -1:],
-                              "cane voxels alone": table.X[:, :1]}, y, folds, 0.3, seed)
+                              "cane voxels alone": table.X[:, :1],
+                              TRUE_ALL: x6t, TRUE_SEEN: x6s,
+                              "true canes, seen parts alone (oracle)": x6s[:, -1:]},
+                             y, folds, 0.3, seed)
         out["vigor"] = {k: v.summary() for k, v in sc.items()}
         for name, key in (("five + attributed canes", "r2_gain"),
-                          ("five + attributed canes (whole)", "r2_gain_whole")):
+                          ("five + attributed canes (whole)", "r2_gain_whole"),
+                          (TRUE_ALL, "r2_gain_true_all"), (TRUE_SEEN, "r2_gain_true_seen")):
             d = sc[name].r2 - sc["five"].r2
             out["vigor"][f"{key}_mean"] = float(d.mean())
             out["vigor"][f"{key}_std"] = float(d.std())
             out["vigor"][f"{key}_splits_positive"] = float(np.mean(d > 0))
     return out
+
+
+def aligned_cane_metrics(sk, vc, points: np.ndarray, truth: dict, internode_m: float, rule) -> dict:
+    """The cane metrics with the scan's registration offset taken out (an oracle alignment,
+    a diagnostic): the canes and the cloud moved by the rigid motion that best lays the
+    skeleton on the observed truth (`skeleton.evaluate.truth.rigid_offset`)."""
+    from dataclasses import replace
+
+    from skeleton.canes.truth import cane_metrics, true_canes
+    from skeleton.evaluate.samples import observed, sample_skeleton
+    from skeleton.evaluate.truth import apply_rigid, rigid_offset, truth_to_skeleton
+
+    seen_truth = observed(truth_to_skeleton(truth), points)
+    G = rigid_offset(sample_skeleton(sk)[0], sample_skeleton(seen_truth)[0])
+    moved = replace(vc, canes=[replace(c, polyline=apply_rigid(G, c.polyline)) for c in vc.canes],
+                    cuts=[replace(c, position=apply_rigid(G, c.position[None])[0]) for c in vc.cuts])
+    tc, seen = true_canes(truth, internode_m, apply_rigid(G, points))
+    return cane_metrics(moved, rule.apply(tc), seen).as_dict()
+
+
+# the feature's ceiling: the same feature from the true canes (oracle ablations), every true
+# cane of this vine, and only the parts the cloud shows (what a perfect cane model could see)
+TRUE_ALL = "five + true canes (oracle: all wood)"
+TRUE_SEEN = "five + true canes, seen parts (oracle)"
+
+
+def true_cane_feature(truth: dict, points: np.ndarray, internode_m: float, rule) -> tuple[float, float]:
+    """`pruned_cane_volume_m3` of the true canes under `rule`: all of their wood, and only
+    the segments the cloud shows (an unseen segment's radius set to 0)."""
+    from dataclasses import replace
+
+    from skeleton.canes.truth import true_canes
+    from skeleton.canes.vigor import pruned_cane_volume_m3
+    from skeleton.evaluate.samples import observed_edges
+    from skeleton.model import Skeleton
+
+    tc = rule.apply(true_canes(truth, internode_m)[0])
+    seen = observed_edges(Skeleton.from_graph(truth["nodes"], truth["edges"],
+                                              np.asarray(truth["radius"], np.float64)), points)
+    shown = replace(tc, canes=[replace(c, radius=c.radius * seen[c.edges]) for c in tc.canes])
+    return pruned_cane_volume_m3(tc), pruned_cane_volume_m3(shown)
 
 
 # the cane model's tracing steps of 2026-12-22, each on and off (docs/canes.md); the
@@ -173,7 +225,7 @@ def main(argv=None) -> int:
         if a.steps:
             for r in rows:
                 res[r]["steps"] = step_ablation(work, r)
-    head = ("| row | scans | cane P | cane R | cane F1 | attribution | length err (seen) | "
+    head = ("| row | scans | cane P | cane R | cane F1 | cane F1 aligned* | attribution | length err (seen) | "
             "length err (full) | length err (attached) | diameter err mm | spur cut err cm | cut recall | "
             "balanced cut err cm | s/scan | vigor R² five | five + canes | gain (mean ± std) | "
             "canes alone | + canes (whole): gain | whole alone | cane voxels alone |")
@@ -184,6 +236,7 @@ def main(argv=None) -> int:
         bal = v["balanced_median_cut_error_m"]
         label = r + (" (oracle ablation)" if r == "oracle" else "")
         print(f"| {label} | {v['scans']} | {c['precision']:.3f} | {c['recall']:.3f} | {c['f1']:.3f} | "
+              f"{v['canes_aligned']['f1']:.3f} | "
               f"{c['attribution_accuracy']:.3f} | {c['median_length_error']:.1%} | "
               f"{c['median_length_error_full']:.1%} | {c['median_length_error_attached']:.1%} | "
               f"{c['median_diameter_error_mm']:.2f} | "
@@ -195,6 +248,19 @@ def main(argv=None) -> int:
                  f"{g['r2_gain_whole_mean']:+.3f} ± {g['r2_gain_whole_std']:.3f} | "
                  f"{g['attributed canes (whole) alone']['r2_mean']:.3f} | "
                  f"{g['cane voxels alone']['r2_mean']:.3f} |" if g else "- | - | - | - | - | - | - |"))
+    print("\n* oracle alignment, a diagnostic: the canes and the cloud moved by the rigid motion "
+          "that best lays the scan's skeleton on the truth (the stored poses' calibration error; "
+          "docs/evaluation.md)")
+    if any(v.get("vigor") for v in res.values()):
+        print("\n| row | vigor R² five | + true canes, all wood (oracle): gain | "
+              "+ true canes, seen parts (oracle): gain | seen parts alone |")
+        print("|" + " --- |" * 5)
+        for r, v in res.items():
+            if g := v.get("vigor"):
+                print(f"| {r} | {g['five']['r2_mean']:.3f} | "
+                      f"{g['r2_gain_true_all_mean']:+.3f} ± {g['r2_gain_true_all_std']:.3f} | "
+                      f"{g['r2_gain_true_seen_mean']:+.3f} ± {g['r2_gain_true_seen_std']:.3f} | "
+                      f"{g['true canes, seen parts alone (oracle)']['r2_mean']:.3f} |")
     if a.steps:
         print("\n| row | tracing steps | cane P | cane R | cane F1 | length err (seen) | "
               "length err (attached) |")

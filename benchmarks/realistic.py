@@ -15,7 +15,9 @@ Rows (what `vine data clouds` is given; everything after it is the same commands
     realistic   stored disparity, predicted masks, pole distance measured from the post
                 points of the fused cloud: what a user with real scans has
 
-Columns: GT F1 / precision / recall at 1 cm against the true skeleton, reprojection IoU
+Columns: GT F1 / precision / recall at 1 cm against the true skeleton, the F1 after the
+rigid motion that best lays the skeleton on the truth and how far that moves it (an oracle
+alignment, a diagnostic of the stored poses' calibration error), reprojection IoU
 (against the masks the row was given), clusters against true clusters, junction precision
 and recall, median radius error, cane points' median / p95 distance from the true surface
 and their share within 5 mm, the pole-distance error (median |measured - true|, measured on
@@ -156,7 +158,7 @@ def run_row(name: str, spec: dict, dataset: str, masks: str, work: Path, workers
     s = ev.summary["graph"]
     row = {k: s.get(k, float("nan")) for k in (
         "f1", "precision", "recall", "iou", "clusters", "true_clusters", "junction_precision",
-        "junction_recall", "median_radius_error_mm")}
+        "junction_recall", "median_radius_error_mm", "f1_aligned", "registration_offset_mm")}
     row["seconds_clouds"] = round(seconds_clouds, 1)
     row.update(cane_surface_stats(dataset, str(clouds)))
     pe = pole_errors(dataset, str(clouds))
@@ -206,7 +208,9 @@ def main(argv=None) -> int:
             print(f"  {r} ({time.perf_counter() - t:.0f} s): "
                   + json.dumps({k: round(v, 3) for k, v in out["rows"][r].items()}),
                   file=sys.stderr, flush=True)
-    cols = [("f1", "GT F1", 3), ("precision", "P", 3), ("recall", "R", 3), ("iou", "IoU", 3),
+    cols = [("f1", "GT F1", 3), ("precision", "P", 3), ("recall", "R", 3),
+            ("f1_aligned", "F1 aligned*", 3), ("registration_offset_mm", "offset* mm", 1),
+            ("iou", "IoU", 3),
             ("clusters", "clusters", 1), ("true_clusters", "true", 1),
             ("junction_precision", "junct P", 2), ("junction_recall", "junct R", 2),
             ("median_radius_error_mm", "radius mm", 2), ("cane_median_mm", "cane med mm", 2),
@@ -217,6 +221,9 @@ def main(argv=None) -> int:
     print("| --- " * (len(cols) + 1) + "|")
     for r, v in out["rows"].items():
         print(f"| {LABELS[r]} | " + " | ".join(f"{v[k]:.{d}f}" for k, _, d in cols) + " |")
+    print("\n* oracle alignment, a diagnostic: F1 after the rigid motion that best lays the "
+          "skeleton on the truth, and how far it moves it (the stored poses' calibration error; "
+          "docs/evaluation.md)")
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -154,6 +154,31 @@ def test_junction_precision_and_radius_bias_by_class():
     assert abs(g.radius_bias_cordon_mm - 5.0) < 1e-6
 
 
+def test_aligned_f1_separates_a_registration_offset_from_the_skeletons_shape():
+    from skeleton.evaluate.truth import apply_rigid, rigid_offset
+    from skeleton.tubes import vine_skeleton
+
+    # a vine-sized truth: a cordon and canes; the prediction is the same skeleton placed
+    # 8 mm off and turned 0.4 degrees, as a stored pose's calibration error places a cloud
+    truth = vine_skeleton(1)
+    a = np.deg2rad(0.4)
+    G = np.eye(4)
+    G[:3, :3] = [[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]
+    G[:3, 3] = [0.006, -0.004, 0.004]
+    pred = Skeleton.from_graph(apply_rigid(G, truth.nodes), truth.edges, truth.radius)
+    g = ground_truth_metrics(pred, truth)
+    assert g.f1 < 0.95  # F1 at 1 cm counts the offset (0.92 here)
+    assert g.f1_aligned > 0.99  # the shape itself is exact
+    moved = np.linalg.norm(apply_rigid(G, truth.nodes) - truth.nodes, axis=1).mean() * 1000
+    assert abs(g.registration_offset_mm - moved) < 0.5
+    # the motion found is the inverse of the one applied
+    back = rigid_offset(apply_rigid(G, truth.nodes), truth.nodes)
+    assert np.abs(apply_rigid(back @ G, truth.nodes) - truth.nodes).max() < 1e-4
+    # a prediction already in place: no motion, the same F1
+    g0 = ground_truth_metrics(truth, truth)
+    assert g0.f1 == g0.f1_aligned == 1.0 and g0.registration_offset_mm < 1e-6
+
+
 def test_predicted_masks_file_replaces_labels(synth_clouds, tmp_path):
     from vinedata.masks import write_masks_file
     from vinedata.store import VineFile

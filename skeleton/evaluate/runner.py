@@ -292,7 +292,8 @@ def _write_overlays(folder: Path, sid: str, method: str, skel: Skeleton, views, 
 
 _MEAN_KEYS = ("iou", "mean_image_iou", "clusters", "true_clusters", "precision", "recall", "f1",
               "radius_auc", "median_radius_error_mm", "junction_recall", "junction_precision",
-              "radius_bias_cane_mm", "radius_bias_cordon_mm", "median_radius_mm", "segments",
+              "radius_bias_cane_mm", "radius_bias_cordon_mm", "f1_aligned",
+              "registration_offset_mm", "median_radius_mm", "segments",
               "seconds", "cane_f1", "cane_precision", "cane_recall", "cane_attribution_accuracy",
               "cane_median_length_error", "cane_median_diameter_error_mm", "cane_median_cut_error_m",
               "cane_cut_recall", "cane_seconds")
@@ -315,6 +316,7 @@ def summarize(rows: list[dict], methods: Sequence[str]) -> dict[str, dict]:
 _TABLE_COLUMNS = (("iou", "IoU", "{:.3f}"), ("clusters", "clusters", "{:.1f}"),
                   ("true_clusters", "true cl.", "{:.1f}"), ("f1", "F1@1cm", "{:.3f}"),
                   ("precision", "P", "{:.3f}"), ("recall", "R", "{:.3f}"),
+                  ("f1_aligned", "F1 aligned", "{:.3f}"),
                   ("radius_auc", "r-AUC", "{:.3f}"), ("median_radius_error_mm", "r err mm", "{:.2f}"),
                   ("junction_recall", "junct. R", "{:.2f}"), ("junction_precision", "junct. P", "{:.2f}"),
                   ("radius_bias_cordon_mm", "cordon r bias mm", "{:+.1f}"),

@@ -13,7 +13,14 @@ radius). Then:
   junction precision, the other way round (spurious forks and filaments lower it);
 - signed radius bias per true class (cane, cordon incl. trunk): median over recovered true
   samples of (largest predicted radius within the tolerance) - r_true, i.e. how much wider
-  the rendered model is than the wood (AdTree's allometry shows here).
+  the rendered model is than the wood (AdTree's allometry shows here);
+- the scan's registration offset and the F1 without it (`rigid_offset`, an oracle
+  alignment, a diagnostic only): the rigid motion that best lays the predicted samples on
+  the true ones, how far it moves them (mean, mm), and F1 after it. A scan's cameras are
+  placed by its stored poses, whose calibration error no data in the scan reveals (on
+  synthetic scans 4 mm and 0.3° per stereo pair: a few millimetres and a few tenths of a
+  degree for the fused cloud); F1 at 1 cm counts that error, the aligned F1 shows the
+  skeleton's shape alone.
 
 Stereo sees only part of a vine (and parts of its neighbours), so every metric is taken
 against the *observable* truth: true edges with cloud points within their radius plus a
@@ -31,8 +38,8 @@ from skeleton.evaluate.samples import compare, f1_score, match_samples, observed
 from skeleton.model import Skeleton
 
 __all__ = ["truth_to_skeleton", "precision_recall", "radius_relative_curve",
-           "junction_recall", "junction_precision", "radius_bias_by_class", "GTMetrics",
-           "ground_truth_metrics"]
+           "junction_recall", "junction_precision", "radius_bias_by_class", "rigid_offset",
+           "apply_rigid", "GTMetrics", "ground_truth_metrics"]
 
 
 def truth_to_skeleton(truth: dict[str, np.ndarray]) -> Skeleton:
@@ -116,6 +123,41 @@ def radius_bias_by_class(pred: Skeleton, truth: Skeleton, edge_class: np.ndarray
     return out
 
 
+def rigid_offset(pred_pts: np.ndarray, true_pts: np.ndarray, max_pair_m: float = 0.03,
+                 iterations: int = 10, max_points: int = 20000, seed: int = 0) -> np.ndarray:
+    """The rigid motion (4, 4) that best lays `pred_pts` on `true_pts`: point-to-point ICP
+    (nearest true sample, pairs within `max_pair_m`, Kabsch per step) from the identity.
+    Identity when fewer than 10 pairs are found."""
+    pred_pts, true_pts = np.asarray(pred_pts, float), np.asarray(true_pts, float)
+    G = np.eye(4)
+    if len(pred_pts) < 10 or len(true_pts) < 10:
+        return G
+    if len(pred_pts) > max_points:
+        pred_pts = pred_pts[np.random.default_rng(seed).choice(len(pred_pts), max_points, replace=False)]
+    tree = cKDTree(true_pts)
+    x = pred_pts
+    for _ in range(iterations):
+        d, j = tree.query(x, distance_upper_bound=max_pair_m)
+        ok = np.isfinite(d)
+        if ok.sum() < 10:
+            break
+        a, b = x[ok], true_pts[j[ok]]
+        ca, cb = a.mean(axis=0), b.mean(axis=0)
+        U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
+        D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+        R = Vt.T @ D @ U.T
+        step = np.eye(4)
+        step[:3, :3], step[:3, 3] = R, cb - R @ ca
+        G = step @ G
+        x = x @ R.T + step[:3, 3]
+    return G
+
+
+def apply_rigid(G: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Points (N, 3) moved by the rigid motion G (4, 4)."""
+    return np.asarray(pts, float) @ G[:3, :3].T + G[:3, 3]
+
+
 @dataclass
 class GTMetrics:
     precision: float
@@ -130,6 +172,10 @@ class GTMetrics:
     true_length_m: float
     radius_bias_cane_mm: float = float("nan")
     radius_bias_cordon_mm: float = float("nan")
+    # the registration diagnostic (oracle alignment, `rigid_offset`): F1 after the best
+    # rigid motion of the prediction onto the truth, and how far it moved the samples
+    f1_aligned: float = float("nan")
+    registration_offset_mm: float = float("nan")
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -152,6 +198,13 @@ def ground_truth_metrics(pred: Skeleton, truth: Skeleton, cloud: np.ndarray | No
     _, _, auc = radius_relative_curve(pp, tp, tr)
     jr, nj = junction_recall(pred, seen, junction_tol_m)
     rad = base["median_radius_error_m"]
+    aligned = {}
+    if len(pp) and len(tp):
+        G = rigid_offset(pp, tp)
+        moved = Skeleton.from_graph(apply_rigid(G, pred.nodes), pred.edges, pred.radius)
+        aligned = {"f1_aligned": compare(moved, seen, tol_m=tol_m, step_m=step_m)["f1"],
+                   "registration_offset_mm": float(np.linalg.norm(apply_rigid(G, pp) - pp,
+                                                                  axis=1).mean() * 1000)}
     bias = {}
     if edge_class is not None:
         from vinedata.format import CANE, CORDON
@@ -165,4 +218,4 @@ def ground_truth_metrics(pred: Skeleton, truth: Skeleton, cloud: np.ndarray | No
                      junction_recall=jr,
                      junction_precision=junction_precision(pred, seen, junction_tol_m),
                      n_true_junctions=nj, true_clusters=seen.n_clusters,
-                     true_length_m=seen.length_m, **bias)
+                     true_length_m=seen.length_m, **bias, **aligned)
