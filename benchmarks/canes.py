@@ -19,10 +19,11 @@ each vine's predicted pruning weight (the five-feature model's mean out-of-split
 prediction), each against the same rule applied to the true canes; seconds per scan of
 the cane model on top of the skeleton.
 
-Vigor: the five-feature model against the same five plus the attributed-cane feature
+Vigor: the five-feature model against the same five plus an attributed-cane feature
 (`skeleton.canes.vigor.pruned_cane_volume_m3`: Σ π r² L over this vine's canes beyond the
-spur rule's cuts) on the same `--folds` random 70/30 splits: mean test R² of each, the
-per-split difference (mean ± std) and the pooled R². Beside it, as oracle ablations, the
+spur rule's cuts; `pruned_cane_length_m`: Σ L of the same wood) on the same `--folds`
+random 70/30 splits: mean test R² of each, the per-split difference (mean ± std) and the
+pooled R². Beside it, as oracle ablations, the
 same feature computed from the true canes: all of this vine's wood, and only the parts the
 cloud shows (what a perfect cane model could measure) — the feature's ceiling.
 
@@ -58,7 +59,7 @@ ROWS = {r: REALISTIC_ROWS[r] for r in ("realistic", "depth", "oracle")}
 def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
     from skeleton.canes import BalancedRule, CaneModel, SpurRule
     from skeleton.canes.truth import score_canes, summarize_cane_metrics
-    from skeleton.canes.vigor import own_cane_volume_m3, pruned_cane_volume_m3
+    from skeleton.canes.vigor import own_cane_volume_m3, pruned_cane_length_m, pruned_cane_volume_m3
     from skeleton.io import load_batch_skeleton
     from skeleton.vigor.features import feature_table
     from skeleton.vigor.model import evaluate_splits
@@ -86,7 +87,8 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
             spur_rows.append({"scan": sid, **s})
             aligned_rows.append(aligned_cane_metrics(sk, vc, pts, truth, model.internode_m, spur))
             feat[sid] = (pruned_cane_volume_m3(vc), own_cane_volume_m3(vc),
-                         *true_cane_feature(truth, pts, model.internode_m, spur))
+                         *true_cane_feature(truth, pts, model.internode_m, spur),
+                         pruned_cane_length_m(vc))
             if np.isfinite(predicted[sid]):
                 b, _ = score_canes(sk, pts, cls, truth, model, balanced,
                                    max(float(predicted[sid]), 0.0), scan_id=sid)
@@ -105,17 +107,20 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
         x6w = np.column_stack([table.X, f2[:, 1]])
         x6t = np.column_stack([table.X, f2[:, 2]])
         x6s = np.column_stack([table.X, f2[:, 3]])
+        x6l = np.column_stack([table.X, f2[:, 4]])
         sc = evaluate_splits({"five": table.X, "five + attributed canes": x6,
                               "five + attributed canes (whole)": x6w,
                               "attributed canes alone": x6[:, -1:],
                               "attributed canes (whole) alone": x6w[:, -1:],
                               "cane voxels alone": table.X[:, :1],
+                              LENGTH: x6l, "attributed cane length alone": x6l[:, -1:],
                               TRUE_ALL: x6t, TRUE_SEEN: x6s,
                               "true canes, seen parts alone (oracle)": x6s[:, -1:]},
                              y, folds, 0.3, seed)
         out["vigor"] = {k: v.summary() for k, v in sc.items()}
         for name, key in (("five + attributed canes", "r2_gain"),
                           ("five + attributed canes (whole)", "r2_gain_whole"),
+                          (LENGTH, "r2_gain_length"),
                           (TRUE_ALL, "r2_gain_true_all"), (TRUE_SEEN, "r2_gain_true_seen")):
             d = sc[name].r2 - sc["five"].r2
             out["vigor"][f"{key}_mean"] = float(d.mean())
@@ -144,6 +149,7 @@ def aligned_cane_metrics(sk, vc, points: np.ndarray, truth: dict, internode_m: f
 
 # the feature's ceiling: the same feature from the true canes (oracle ablations), every true
 # cane of this vine, and only the parts the cloud shows (what a perfect cane model could see)
+LENGTH = "five + attributed cane length"
 TRUE_ALL = "five + true canes (oracle: all wood)"
 TRUE_SEEN = "five + true canes, seen parts (oracle)"
 
@@ -252,12 +258,15 @@ def main(argv=None) -> int:
           "that best lays the scan's skeleton on the truth (the stored poses' calibration error; "
           "docs/evaluation.md)")
     if any(v.get("vigor") for v in res.values()):
-        print("\n| row | vigor R² five | + true canes, all wood (oracle): gain | "
+        print("\n| row | vigor R² five | + attributed cane length: gain | length alone | "
+              "+ true canes, all wood (oracle): gain | "
               "+ true canes, seen parts (oracle): gain | seen parts alone |")
-        print("|" + " --- |" * 5)
+        print("|" + " --- |" * 7)
         for r, v in res.items():
             if g := v.get("vigor"):
                 print(f"| {r} | {g['five']['r2_mean']:.3f} | "
+                      f"{g['r2_gain_length_mean']:+.3f} ± {g['r2_gain_length_std']:.3f} | "
+                      f"{g['attributed cane length alone']['r2_mean']:.3f} | "
                       f"{g['r2_gain_true_all_mean']:+.3f} ± {g['r2_gain_true_all_std']:.3f} | "
                       f"{g['r2_gain_true_seen_mean']:+.3f} ± {g['r2_gain_true_seen_std']:.3f} | "
                       f"{g['true canes, seen parts alone (oracle)']['r2_mean']:.3f} |")

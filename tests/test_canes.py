@@ -20,7 +20,7 @@ from skeleton.canes.decompose import edge_classes
 from skeleton.canes.io import open_canes, read_scan_canes
 from skeleton.canes.rules import KG_PER_LB, balanced_nodes
 from skeleton.canes.truth import cane_metrics, true_canes
-from skeleton.canes.vigor import pruned_cane_volume_m3
+from skeleton.canes.vigor import pruned_cane_length_m, pruned_cane_volume_m3
 from skeleton.model import Skeleton
 from vine.cli import main as vine
 from vinedata import format as F
@@ -448,6 +448,29 @@ def test_pruned_volume_counts_only_this_vines_cut_wood(vine_model):
             want += np.pi * np.sum(c.radius ** 2 * c.segment_lengths)
     assert pruned_cane_volume_m3(cut) == pytest.approx(want)
     assert 0 < want < sum(np.pi * np.sum(c.radius ** 2 * c.segment_lengths) for c in cut.canes)
+
+
+def test_pruned_length_is_the_same_wood_without_its_radius(vine_model):
+    _, canes, vc = vine_model
+    cut = SpurRule().apply(vc)
+    want = 0.0
+    for c in cut.canes:
+        if c.source_vine != 0:
+            continue
+        s = next((p.s_m for p in cut.cuts if p.cane == c.id), None)
+        if s is not None:
+            want += max(c.length_m - s, 0.0)
+        elif c.parent is not None:
+            want += c.length_m
+    assert pruned_cane_length_m(cut) == pytest.approx(want)
+    assert 0 < want < sum(c.length_m for c in cut.canes)
+    # canes of constant radius r: the volume is π r² times the length
+    import dataclasses
+
+    r = 0.004
+    even = dataclasses.replace(cut, canes=[dataclasses.replace(c, radius=np.full_like(c.radius, r))
+                                           for c in cut.canes])
+    assert pruned_cane_volume_m3(even) == pytest.approx(np.pi * r * r * pruned_cane_length_m(even))
 
 
 # ---- the command ----------------------------------------------------------------------------
