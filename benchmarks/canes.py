@@ -162,11 +162,10 @@ def true_cane_feature(truth: dict, points: np.ndarray, internode_m: float, rule)
     from skeleton.canes.truth import true_canes
     from skeleton.canes.vigor import pruned_cane_volume_m3
     from skeleton.evaluate.samples import observed_edges
-    from skeleton.model import Skeleton
+    from skeleton.evaluate.truth import truth_to_skeleton
 
     tc = rule.apply(true_canes(truth, internode_m)[0])
-    seen = observed_edges(Skeleton.from_graph(truth["nodes"], truth["edges"],
-                                              np.asarray(truth["radius"], np.float64)), points)
+    seen = observed_edges(truth_to_skeleton(truth), points)
     shown = replace(tc, canes=[replace(c, radius=c.radius * seen[c.edges]) for c in tc.canes])
     return pruned_cane_volume_m3(tc), pruned_cane_volume_m3(shown)
 

@@ -301,7 +301,7 @@ def test_a_short_cane_ending_in_a_junction_is_a_stub_not_a_cane():
 def test_adoption_takes_a_lateral_by_its_base_never_by_its_tip():
     """Pieces on a straight line: cane A (attached) to x = 0.3; a lateral L of cane P starts
     at A's tip node and goes straight on; a lateral M of P ends 2 cm past L's tip."""
-    from skeleton.canes.trace import adopt_fragments
+    from skeleton.canes.trace import Piece, adopt_fragments
 
     xs = np.round(np.arange(0.0, 0.92, 0.02), 3)
     nodes = np.c_[xs, np.zeros_like(xs), np.full_like(xs, 2.0)]
@@ -310,16 +310,16 @@ def test_adoption_takes_a_lateral_by_its_base_never_by_its_tip():
     ix = {x: i for i, x in enumerate(xs)}
     run = lambda a, b: list(range(ix[a], ix[b] + 1))
     def piece(k, ns, parent, attached):
-        return (k, ns, list(range(ns[0], ns[-1])), [0.004] * (len(ns) - 1), parent, attached)
+        return Piece(k, ns, list(range(ns[0], ns[-1])), [0.004] * (len(ns) - 1), parent, attached)
     A = piece(0, run(0.0, 0.3), None, True)
     L = piece(2, run(0.3, 0.6), 1, True)
     M = piece(3, run(0.62, 0.9)[::-1], 1, True)  # its base at x = 0.9, its tip faces L's
     out, alias = adopt_fragments(sk, [A, L, M], bridge_m=0.1)
     assert len(out) == 2 and alias == {2: 0}
-    a = next(p for p in out if p[0] == 0)
-    assert a[1] == run(0.0, 0.6)  # L appended without a doubled node or a bridge
-    assert -1 not in a[2] and len(a[3]) == len(a[1]) - 1
-    assert any(p[0] == 3 for p in out)  # M: a lateral's tip is not a place to join
+    a = next(p for p in out if p.trace == 0)
+    assert a.nodes == run(0.0, 0.6)  # L appended without a doubled node or a bridge
+    assert -1 not in a.edges and len(a.radius) == len(a.nodes) - 1
+    assert any(p.trace == 3 for p in out)  # M: a lateral's tip is not a place to join
 
 
 def test_a_second_track_beside_a_cane_is_dropped_as_a_duplicate():
@@ -433,37 +433,24 @@ def test_against_truth_perfect_and_missing_one():
     assert m2.precision == 1.0 and m2.recall == pytest.approx(5 / 6)
 
 
-def test_pruned_volume_counts_only_this_vines_cut_wood(vine_model):
+def test_pruned_volume_and_length_count_only_this_vines_cut_wood(vine_model):
     _, canes, vc = vine_model
     cut = SpurRule().apply(vc)
-    want = 0.0
+    want_vol = want_len = 0.0
     for c in cut.canes:
         if c.source_vine != 0:
             continue
         s = next((p.s_m for p in cut.cuts if p.cane == c.id), None)
-        if s is not None:
-            want += np.pi * np.sum(c.radius ** 2 * np.clip(
-                np.cumsum(c.segment_lengths) - s, 0, c.segment_lengths))
-        elif c.parent is not None:
-            want += np.pi * np.sum(c.radius ** 2 * c.segment_lengths)
-    assert pruned_cane_volume_m3(cut) == pytest.approx(want)
-    assert 0 < want < sum(np.pi * np.sum(c.radius ** 2 * c.segment_lengths) for c in cut.canes)
-
-
-def test_pruned_length_is_the_same_wood_without_its_radius(vine_model):
-    _, canes, vc = vine_model
-    cut = SpurRule().apply(vc)
-    want = 0.0
-    for c in cut.canes:
-        if c.source_vine != 0:
-            continue
-        s = next((p.s_m for p in cut.cuts if p.cane == c.id), None)
-        if s is not None:
-            want += max(c.length_m - s, 0.0)
-        elif c.parent is not None:
-            want += c.length_m
-    assert pruned_cane_length_m(cut) == pytest.approx(want)
-    assert 0 < want < sum(c.length_m for c in cut.canes)
+        if s is None and c.attached and c.parent is None:
+            continue  # kept whole (fragments and laterals beyond a cut fall with the pruning)
+        part = c.segment_lengths if s is None else np.clip(
+            np.cumsum(c.segment_lengths) - s, 0, c.segment_lengths)
+        want_vol += np.pi * np.sum(c.radius ** 2 * part)
+        want_len += part.sum()
+    assert pruned_cane_volume_m3(cut) == pytest.approx(want_vol)
+    assert pruned_cane_length_m(cut) == pytest.approx(want_len)
+    assert 0 < want_vol < sum(np.pi * np.sum(c.radius ** 2 * c.segment_lengths) for c in cut.canes)
+    assert 0 < want_len < sum(c.length_m for c in cut.canes)
     # canes of constant radius r: the volume is π r² times the length
     import dataclasses
 

@@ -33,7 +33,7 @@ from vinedata.geometry import edge_samples, points_at_arc
 
 from skeleton.canes.model import (LEFT_NEIGHBOUR, RIGHT_NEIGHBOUR, THIS_VINE, Cane, VineCanes,
                                   check_number)
-from skeleton.canes.trace import (adopt_fragments, bridge_gaps, branches, drop_barbs,
+from skeleton.canes.trace import (Piece, adopt_fragments, bridge_gaps, branches, drop_barbs,
                                   duplicate_tracks, pair_junctions, split_kinks, trace_canes)
 from skeleton.model import Skeleton
 
@@ -254,7 +254,6 @@ def cordon_axis(skel: Skeleton, cordon: np.ndarray, arms: np.ndarray | None = No
     return pts
 
 
-# ---- step 7: attribution ------------------------------------------------------------------
 def stubs(canes: list[Cane], tip_degree: np.ndarray, stub_m: float = 0.2) -> np.ndarray:
     """Flags of the canes that are a cane's first centimetres with its way on lost.
 
@@ -268,6 +267,7 @@ def stubs(canes: list[Cane], tip_degree: np.ndarray, stub_m: float = 0.2) -> np.
                      for c, d in zip(canes, tip_degree)], bool)
 
 
+# ---- step 7: attribution ------------------------------------------------------------------
 def attribute(base: np.ndarray, extent: tuple[float, float]) -> int:
     """This vine when the base lies within the cordon's extent along the row, else the side.
 
@@ -384,27 +384,28 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
     canes: list[Cane] = []
     new_id: dict[int, int] = {}
     dropped = thick = 0
-    pieces = []
+    pieces: list[Piece] = []
     tip_degree: list[int] = []  # per cane, the skeleton degree of its tip's node
     for k, (nodes, edges, rad, parent, attached) in enumerate(traced):
         cut = split_kinks(skel.nodes[nodes], p.kink_deg) if p.kink_deg < 180 else []
         bounds = [0, *cut, len(nodes) - 1]
         for j, (a, b) in enumerate(zip(bounds[:-1], bounds[1:])):
             # the part beyond a kink is another cane's: a fragment of its own
-            pieces.append((k if j == 0 else None, nodes[a:b + 1], edges[a:b], rad[a:b],
-                           parent if j == 0 else None, attached and j == 0))
+            pieces.append(Piece(k if j == 0 else None, nodes[a:b + 1], edges[a:b], rad[a:b],
+                                parent if j == 0 else None, attached and j == 0))
     if axis is not None:
-        for i, (k, nodes, edges, rad, parent, attached) in enumerate(pieces):
-            if attached or parent is not None:
+        for i, pc in enumerate(pieces):
+            if not pc.fragment:
                 continue
             # a piece split off at a kink, or walked from a junction, may still end on the
             # cordon: that end is its base
-            d, j = near.query(skel.nodes[[nodes[0], nodes[-1]]])
+            d, j = near.query(skel.nodes[[pc.nodes[0], pc.nodes[-1]]])
             gap = d - cordon_r[j]
             if min(gap) <= p.attach_m:
                 if gap[1] < gap[0]:
-                    nodes, edges, rad = nodes[::-1], edges[::-1], rad[::-1]
-                pieces[i] = (k, nodes, edges, rad, parent, True)
+                    pc = pc._replace(nodes=pc.nodes[::-1], edges=pc.edges[::-1],
+                                     radius=pc.radius[::-1])
+                pieces[i] = pc._replace(attached=True)
     alias: dict[int, int] = {}
     if p.adopt_m > 0:
         pieces, alias = adopt_fragments(skel, pieces, bridge_m=p.adopt_m,
@@ -413,7 +414,7 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
         poly = skel.nodes[nodes]
         rad = np.asarray(rad, np.float64)
         edges = np.asarray(edges, np.int64)
-        parent = alias.get(parent, parent) if parent is not None else None
+        parent = alias.get(parent, parent)
         if attached and parent is None and axis is not None:
             # a cane starts on the cordon's axis (as the truth's do): the skeleton joins it
             # at the wood's surface or short of it, so its first direction is followed back
@@ -439,7 +440,8 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
                           attached=bool(attached) and (parent is None or pid is not None),
                           source_vine=source, polyline=poly, radius=rad, edges=edges,
                           internode_m=p.internode_m))
-    parents = np.array([c.id in {d.parent for d in canes} for c in canes], bool)
+    parent_ids = {c.parent for c in canes}
+    parents = np.array([c.id in parent_ids for c in canes], bool)
     dup = np.zeros(len(canes), bool)
     if p.dup_share < 1 and len(canes) > 1:
         dup = duplicate_tracks([c.polyline for c in canes], dup_m=p.dup_m,

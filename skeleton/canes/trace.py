@@ -13,18 +13,19 @@ links {(branch, side): ((branch, side), node path)}.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.cluster.hierarchy import DisjointSet
 from scipy.spatial import cKDTree
 
-from vinedata.geometry import arc_lengths, points_at_arc
+from vinedata.geometry import arc_lengths, points_at_arc, sample_segments
 
 from skeleton.model import Skeleton
 
 __all__ = ["Branch", "branches", "drop_barbs", "greedy_pairs", "pair_junctions", "bridge_gaps",
-           "trace_canes", "split_kinks", "adopt_fragments",
-           "duplicate_tracks"]
+           "trace_canes", "split_kinks", "Piece", "adopt_fragments", "duplicate_tracks",
+           "overlap_counts"]
 
 # ---- step 4: branches ---------------------------------------------------------------------
 @dataclass
@@ -442,9 +443,24 @@ def split_kinks(nodes_xyz: np.ndarray, kink_deg: float = 60.0, reach_m: float = 
     return cuts
 
 
-def adopt_fragments(skel: Skeleton, pieces: list[tuple], bridge_m: float = 0.15,
+class Piece(NamedTuple):
+    """One traced piece of cane, as `decompose._run` carries it between the steps."""
+
+    trace: int | None  # index of the traced path it starts (None: split off at a kink)
+    nodes: list  # skeleton node indices, base first
+    edges: list  # skeleton edge per step (-1: a bridged gap)
+    radius: list  # radius per step
+    parent: int | None  # trace index of the cane a lateral leaves
+    attached: bool  # its base is on the cordon
+
+    @property
+    def fragment(self) -> bool:
+        return not self.attached and self.parent is None
+
+
+def adopt_fragments(skel: Skeleton, pieces: list[Piece], bridge_m: float = 0.15,
                     max_turn_deg: float = 45.0, reach_m: float = 0.04, touch_m: float = 0.02
-                    ) -> tuple[list[tuple], dict[int, int]]:
+                    ) -> tuple[list[Piece], dict[int, int]]:
     """Append each fragment (no base seen) to the cane whose tip it goes on from.
 
     Where the skeleton breaks a cane (occlusion, stereo noise, a crossing the walk turned
@@ -456,38 +472,36 @@ def adopt_fragments(skel: Skeleton, pieces: list[tuple], bridge_m: float = 0.15,
     fragment per tip, repeated so a cane can take a chain of them. Unlike `bridge_gaps`
     (free ends of the cane graph), this also joins ends that stop at a junction.
 
-    `pieces`: (trace index or None, nodes, edges, radii, parent, attached) per piece, as
-    `decompose._run` builds them (fragments: parent None and not attached; laterals:
-    parent set). Returns the pieces left and {adopted piece's trace index: its adopter's},
-    for the parents of laterals.
+    Returns the pieces left and {adopted piece's trace index: its adopter's}, for the
+    parents of laterals.
     """
-    pieces = [list(p) for p in pieces]
+    pieces = list(pieces)
     alias: dict[int, int] = {}
     cos_max = np.cos(np.radians(max_turn_deg))
     alive = np.ones(len(pieces), bool)
     xyz = skel.nodes
     for _ in range(len(pieces)):
-        tips = [i for i in range(len(pieces)) if alive[i] and len(pieces[i][1]) >= 2
-                and (pieces[i][5] or pieces[i][4] is not None)]
+        live = [i for i in range(len(pieces)) if alive[i] and len(pieces[i].nodes) >= 2]
+        tips = [i for i in live if not pieces[i].fragment]
         # fragments (either end) and laterals (by their base: one that leaves straight on
         # from a cane's tip is that cane going on, not a side shoot of the cane it touches)
-        frags = [j for j in range(len(pieces)) if alive[j] and len(pieces[j][1]) >= 2
-                 and (pieces[j][4] is not None or not pieces[j][5])]
+        frags = [j for j in live if pieces[j].fragment or pieces[j].parent is not None]
         if not tips or not frags:
             break
-        ends = np.array([xyz[pieces[j][1][s]] for j in frags for s in (0, -1)])
+        ends = np.array([xyz[pieces[j].nodes[s]] for j in frags for s in (0, -1)])
         tree = cKDTree(ends)
         cand = []
         for i in tips:
-            nodes = pieces[i][1]
-            tip = xyz[nodes[-1]]
-            out = -_direction(skel, nodes, True, reach_m)
+            a = pieces[i]
+            tip = xyz[a.nodes[-1]]
+            out = -_direction(skel, a.nodes, True, reach_m)
             for e in tree.query_ball_point(tip, bridge_m):
                 j, tail = frags[e // 2], e % 2 == 1
-                if j == i or (tail and pieces[j][4] is not None) or \
-                        (pieces[i][4] is not None and pieces[i][4] == pieces[j][0]):
+                b = pieces[j]
+                if j == i or (tail and b.parent is not None) or \
+                        (a.parent is not None and a.parent == b.trace):
                     continue  # itself, a lateral's free end, the cane the tip grows from
-                fin = _direction(skel, pieces[j][1], tail, reach_m)
+                fin = _direction(skel, b.nodes, tail, reach_m)
                 if out @ fin < cos_max:
                     continue
                 gap = ends[e] - tip
@@ -496,28 +510,27 @@ def adopt_fragments(skel: Skeleton, pieces: list[tuple], bridge_m: float = 0.15,
                     continue
                 # centimetres of gap plus the turn (in degrees over 10): nearest, straightest
                 turn = float(np.degrees(np.arccos(np.clip(out @ fin, -1.0, 1.0))))
-                cand.append((100 * d + turn / 10, i, (j, tail)))
-        taken_f: set[int] = set()
+                cand.append((100 * d + turn / 10, i, j, tail))
+        taken: set[int] = set()
         joined = 0
-        for _, i, (j, tail) in sorted(cand, key=lambda c: c[0]):
-            if not alive[i] or not alive[j] or j in taken_f or i in taken_f or i == j:
+        for _, i, j, tail in sorted(cand, key=lambda c: c[0]):
+            if not alive[i] or not alive[j] or i in taken or j in taken:
                 continue
-            k, nodes, edges, rad, parent, attached = pieces[j]
-            if tail:
-                nodes, edges, rad = nodes[::-1], edges[::-1], rad[::-1]
-            a = pieces[i]
-            if nodes[0] == a[1][-1]:  # they share the tip's node: no gap to bridge
-                a[1] = list(a[1]) + list(nodes[1:])
-                a[2] = list(a[2]) + list(edges)
-                a[3] = list(a[3]) + list(rad)
+            a, b = pieces[i], pieces[j]
+            nodes, edges, rad = (b.nodes[::-1], b.edges[::-1], b.radius[::-1]) if tail \
+                else (b.nodes, b.edges, b.radius)
+            if nodes[0] == a.nodes[-1]:  # they share the tip's node: no gap to bridge
+                pieces[i] = a._replace(nodes=list(a.nodes) + list(nodes[1:]),
+                                       edges=list(a.edges) + list(edges),
+                                       radius=list(a.radius) + list(rad))
             else:
-                a[1] = list(a[1]) + list(nodes)
-                a[2] = list(a[2]) + [-1] + list(edges)
-                a[3] = list(a[3]) + [0.5 * (float(a[3][-1]) + float(rad[0]))] + list(rad)
+                pieces[i] = a._replace(
+                    nodes=list(a.nodes) + list(nodes), edges=list(a.edges) + [-1] + list(edges),
+                    radius=list(a.radius) + [0.5 * (float(a.radius[-1]) + float(rad[0]))] + list(rad))
             alive[j] = False
-            taken_f |= {i, j}  # one join per tip a round: its new tip is looked at next
-            if k is not None and a[0] is not None:
-                alias[k] = a[0]
+            taken |= {i, j}  # one join per tip a round: its new tip is looked at next
+            if b.trace is not None and a.trace is not None:
+                alias[b.trace] = a.trace
             joined += 1
         if not joined:
             break
@@ -525,7 +538,18 @@ def adopt_fragments(skel: Skeleton, pieces: list[tuple], bridge_m: float = 0.15,
     for k in list(alias):
         while alias[k] in alias:
             alias[k] = alias[alias[k]]
-    return [tuple(p) for p, ok in zip(pieces, alive) if ok], alias
+    return [p for p, ok in zip(pieces, alive) if ok], alias
+
+
+def overlap_counts(tree: cKDTree, owner: np.ndarray, samples: np.ndarray, tol_m: float,
+                   n_owners: int) -> np.ndarray:
+    """Per owner, how many of `samples` have one of its samples within `tol_m` (`tree` holds
+    every owner's samples, `owner` says whose each is): the length two polylines share."""
+    hits = np.zeros(n_owners)
+    for nb in tree.query_ball_point(samples, tol_m):
+        if nb:
+            hits[np.unique(owner[nb])] += 1
+    return hits
 
 
 def duplicate_tracks(polylines: list[np.ndarray], dup_m: float = 0.015, dup_share: float = 0.3,
@@ -538,24 +562,18 @@ def duplicate_tracks(polylines: list[np.ndarray], dup_m: float = 0.015, dup_shar
     `dup_share` of its length within `dup_m` of one longer cane is flagged; `keep` (e.g.
     canes other canes grow from) are never flagged. Length-weighted (samples `step_m` apart).
     """
-    from vinedata.geometry import sample_segments
-
     n = len(polylines)
     flags = np.zeros(n, bool)
     if n < 2:
         return flags
     samples = [sample_segments(p[:-1], p[1:], step_m, midpoints=True)[0] for p in polylines]
-    length = np.array([np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in polylines])
+    length = np.array([arc_lengths(p)[-1] for p in polylines])
     owner = np.concatenate([np.full(len(s), i) for i, s in enumerate(samples)])
     tree = cKDTree(np.concatenate(samples))
     for i in np.argsort(length):  # shortest first: the longer cane of a pair survives
         if (keep is not None and keep[i]) or not len(samples[i]):
             continue
-        hits = np.zeros(n)
-        for nb in tree.query_ball_point(samples[i], dup_m):
-            others = np.unique(owner[nb])
-            hits[others] += 1
-        hits[i] = 0
+        hits = overlap_counts(tree, owner, samples[i], dup_m, n)
         hits[(length <= length[i]) | flags] = 0  # only a longer cane, still standing
         if hits.max() >= dup_share * len(samples[i]):
             flags[i] = True

@@ -29,6 +29,7 @@ from vinedata import format as F
 from vinedata.geometry import sample_segments
 
 from skeleton.canes.model import Cane, VineCanes
+from skeleton.canes.trace import overlap_counts
 from skeleton.evaluate.samples import observed_edges
 from skeleton.model import Skeleton
 
@@ -88,11 +89,7 @@ def match_canes(pred: list[Cane], truth: list[Cane], eligible: np.ndarray, tol_m
     pairs = []
     for p, c in enumerate(pred):
         ps = _samples(c, step_m)
-        near = tree.query_ball_point(ps, tol_m)
-        hit = np.zeros(len(tidx))
-        for nb in near:
-            if nb:
-                hit[np.unique(owner[nb])] += 1
+        hit = overlap_counts(tree, owner, ps, tol_m, len(tidx))
         frac = hit / max(len(ps), 1)
         for j in np.nonzero(frac >= min_fraction)[0]:
             # ranked by the length that lies on the true cane: a short piece wholly on it

@@ -29,7 +29,7 @@ margin (`skeleton.evaluate.samples.observed`); visible canes of neighbour vines 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -201,7 +201,7 @@ def ground_truth_metrics(pred: Skeleton, truth: Skeleton, cloud: np.ndarray | No
     aligned = {}
     if len(pp) and len(tp):
         G = rigid_offset(pp, tp)
-        moved = Skeleton.from_graph(apply_rigid(G, pred.nodes), pred.edges, pred.radius)
+        moved = replace(pred, nodes=apply_rigid(G, pred.nodes))  # the same graph, moved
         aligned = {"f1_aligned": compare(moved, seen, tol_m=tol_m, step_m=step_m)["f1"],
                    "registration_offset_mm": float(np.linalg.norm(apply_rigid(G, pp) - pp,
                                                                   axis=1).mean() * 1000)}
