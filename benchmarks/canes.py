@@ -16,8 +16,12 @@ attribution accuracy (this vine / neighbours) of matched canes, median length er
 against the observed and against the full true length, median diameter error, and the
 median cut-point error of the spur rule (2 nodes) and of the "30 + 10" balanced rule with
 each vine's predicted pruning weight (the five-feature model's mean out-of-split
-prediction), each against the same rule applied to the true canes; seconds per scan of
-the cane model on top of the skeleton.
+prediction), its nodes on the thickest canes (`rank="diameter"`) and on the longest
+(`rank="length"`, the default), each against the same rule applied to the true canes, and the longest
+against the thickest true canes (the pruner's criterion on the truth); the Spearman
+rank correlation of measured and true base diameters of the matched canes (median over
+scans: whether the diameters can rank canes at all); seconds per scan of the cane model
+on top of the skeleton.
 
 Vigor: the five-feature model against the same five plus an attributed-cane feature
 (`skeleton.canes.vigor.pruned_cane_volume_m3`: Σ π r² L over this vine's canes beyond the
@@ -74,8 +78,8 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
     pred = evaluate_splits(table.X, y, folds, 0.3, seed).oof_mean if folds else np.full(len(y), np.nan)
     predicted = dict(zip(table.scan_ids, pred))
     model = CaneModel()
-    spur, balanced = SpurRule(), BalancedRule()
-    spur_rows, bal_rows, aligned_rows, feat = [], [], [], {}
+    spur, balanced, by_length = SpurRule(), BalancedRule(rank="diameter"), BalancedRule(rank="length")
+    spur_rows, bal_rows, len_rows, cross_rows, aligned_rows, feat = [], [], [], [], [], {}
     with VineFile(dataset) as vf:
         for sid in table.scan_ids:
             truth = vf.scan(sid).truth_skeleton()
@@ -93,6 +97,13 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
                 b, _ = score_canes(sk, pts, cls, truth, model, balanced,
                                    max(float(predicted[sid]), 0.0), scan_id=sid)
                 bal_rows.append(b)
+                b, _ = score_canes(sk, pts, cls, truth, model, by_length,
+                                   max(float(predicted[sid]), 0.0), scan_id=sid)
+                len_rows.append(b)
+                b, _ = score_canes(sk, pts, cls, truth, model, by_length,
+                                   max(float(predicted[sid]), 0.0), scan_id=sid,
+                                   truth_rule=balanced)
+                cross_rows.append(b)
     out = {"row": row, "scans": len(spur_rows),
            "canes": summarize_cane_metrics(spur_rows),
            "canes_aligned": summarize_cane_metrics(aligned_rows),
@@ -100,6 +111,10 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
            "seconds_per_scan_max": float(np.max([r["seconds"] for r in spur_rows])),
            "balanced_median_cut_error_m": summarize_cane_metrics(bal_rows).get("median_cut_error_m")
            if bal_rows else None,
+           "balanced_length_median_cut_error_m":
+           summarize_cane_metrics(len_rows).get("median_cut_error_m") if len_rows else None,
+           "balanced_length_vs_thickest_median_cut_error_m":
+           summarize_cane_metrics(cross_rows).get("median_cut_error_m") if cross_rows else None,
            "per_scan": spur_rows}
     if folds:
         f2 = np.array([feat[s] for s in table.scan_ids])
@@ -232,13 +247,14 @@ def main(argv=None) -> int:
                 res[r]["steps"] = step_ablation(work, r)
     head = ("| row | scans | cane P | cane R | cane F1 | cane F1 aligned* | attribution | length err (seen) | "
             "length err (full) | length err (attached) | diameter err mm | spur cut err cm | cut recall | "
-            "balanced cut err cm | s/scan | vigor R² five | five + canes | gain (mean ± std) | "
+            "balanced cut err cm (thickest / longest / longest vs thickest on the truth) | diameter rank ρ | s/scan | vigor R² five | five + canes | gain (mean ± std) | "
             "canes alone | + canes (whole): gain | whole alone | cane voxels alone |")
     print(head)
     print("|" + " --- |" * (head.count("|") - 1))
     for r, v in res.items():
         c, g = v["canes"], v.get("vigor")
-        bal = v["balanced_median_cut_error_m"]
+        bal, bal_len = v["balanced_median_cut_error_m"], v["balanced_length_median_cut_error_m"]
+        bal_x = v["balanced_length_vs_thickest_median_cut_error_m"]
         label = r + (" (oracle ablation)" if r == "oracle" else "")
         print(f"| {label} | {v['scans']} | {c['precision']:.3f} | {c['recall']:.3f} | {c['f1']:.3f} | "
               f"{v['canes_aligned']['f1']:.3f} | "
@@ -246,7 +262,8 @@ def main(argv=None) -> int:
               f"{c['median_length_error_full']:.1%} | {c['median_length_error_attached']:.1%} | "
               f"{c['median_diameter_error_mm']:.2f} | "
               f"{c['median_cut_error_m'] * 100:.1f} | {c['cut_recall']:.2f} | "
-              f"{'-' if bal is None else f'{bal * 100:.1f}'} | {v['seconds_per_scan']:.2f} | "
+              f"{'-' if bal is None else f'{bal * 100:.1f} / {bal_len * 100:.1f} / {bal_x * 100:.1f}'} | "
+              f"{c['base_diameter_rank_corr']:.2f} | {v['seconds_per_scan']:.2f} | "
               + (f"{g['five']['r2_mean']:.3f} | {g['five + attributed canes']['r2_mean']:.3f} | "
                  f"{g['r2_gain_mean']:+.3f} ± {g['r2_gain_std']:.3f} | "
                  f"{g['attributed canes alone']['r2_mean']:.3f} | "

@@ -372,7 +372,8 @@ def test_balanced_rule_30_plus_10():
 
 def test_balanced_rule_keeps_the_budget_on_the_thickest_canes(vine_model):
     _, canes, vc = vine_model
-    rule = BalancedRule(first_pound_nodes=12, per_pound_nodes=0, nodes_per_cane=5)
+    rule = BalancedRule(first_pound_nodes=12, per_pound_nodes=0, nodes_per_cane=5,
+                        rank="diameter")
     out = rule.apply(vc, pruning_weight_kg=0.4)
     keep = {c.cane: c.keep_nodes for c in out.cuts}
     order = [nearest(vc, canes[k]).id for k in "AEBC"]  # base radius 4.5, 4.2, 4.0, 3.5 mm
@@ -382,12 +383,19 @@ def test_balanced_rule_keeps_the_budget_on_the_thickest_canes(vine_model):
     assert removed.s_m == pytest.approx(0.01)
     with pytest.raises(VineError, match="predicted pruning weight"):
         rule.apply(vc, None)
+    # ranked by length C (0.74 m) goes before the thicker B (0.73 m): A 0.86, E 0.76 m first
+    by_len = BalancedRule(first_pound_nodes=12, per_pound_nodes=0).apply(vc, 0.4)  # the default
+    keep = {c.cane: c.keep_nodes for c in by_len.cuts}
+    order = [nearest(vc, canes[k]).id for k in "AECB"]
+    assert [keep[i] for i in order] == [5, 5, 2, 0]
+    assert by_len.rule["rank"] == "length" and out.rule["rank"] == "diameter"
 
 
 @pytest.mark.parametrize("name, params, match", [
     ("spur", {"nodes": 0}, "nodes must be an integer"),
     ("spur", {"nodes": 2.5}, "nodes must be an integer"),
     ("balanced", {"nodes_per_cane": -1}, "nodes_per_cane"),
+    ("balanced", {"rank": "colour"}, "rank must be one of"),
     ("spur", {"above_node_m": 0.5}, "above_node_m"),
     ("pinch", {}, "unknown pruning rule"),
     ("spur", {"knots": 2}, "unexpected keyword"),
@@ -501,10 +509,12 @@ def test_cli_writes_h5_and_json_and_reports_the_bad_scan(skeletons_h5, tmp_path,
     # JSON for one scan, printed
     js = tmp_path / "canes.json"
     assert vine(["skeleton", "canes", str(skeletons_h5), str(js), "--scans", "scan000",
-                 "--rule", "balanced", "--pruning-weight-kg", "0.9", "--json"]) == 0
+                 "--rule", "balanced", "--pruning-weight-kg", "0.9", "--rank", "diameter",
+                 "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     model = doc["models"][0]
     assert model["schema"] == "vineskel.canes" and model["rule"]["node_budget"] == 40
+    assert model["rule"]["rank"] == "diameter"
     assert {"id", "parent", "attached", "source_vine", "base", "tip", "polyline", "length_m",
             "base_diameter_m", "mean_diameter_m", "nodes"} <= set(model["canes"][0])
     filed = json.loads(js.read_text())

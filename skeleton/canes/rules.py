@@ -6,9 +6,11 @@
     BalancedRule(30, 10, 5)       Concord's "30 + 10" balanced pruning: 30 nodes kept for the
                                   first pound of prunings, 10 for each further pound (Univ. of
                                   Illinois Extension, "Pruning and training grape vines"),
-                                  kept on the thickest canes as `nodes_per_cane`-node canes
-                                  (Badr et al.'s five-node canes); every other cane of this
-                                  vine is cut at its base
+                                  kept on the longest (most vigorous) canes as
+                                  `nodes_per_cane`-node canes (Badr et al.'s five-node canes);
+                                  every other cane of this vine is cut at its base.
+                                  `rank="diameter"` keeps the thickest instead, the pruner's
+                                  eye, which stereo at `small` cannot rank by (docs/canes.md)
 
 Node k of a cane sits k internodes from its base (`Cane.internode_m`); a cut "just above
 node n" is `above_node_m` beyond it. Canes of neighbouring vines are never cut here (they
@@ -123,6 +125,10 @@ class SpurRule(_Rule):
         return replace(vc, cuts=cuts, rule=self.get_params())
 
 
+# sort keys of the balanced rule's canes (`rank`), the first kept first
+RANKS = {"diameter": lambda c: -c.base_diameter_m(), "length": lambda c: -c.length_m}
+
+
 class BalancedRule(_Rule):
     """Concord's "30 + 10" balanced pruning, from the vine's (predicted) pruning weight."""
 
@@ -130,23 +136,27 @@ class BalancedRule(_Rule):
 
     def __init__(self, first_pound_nodes: int = 30, per_pound_nodes: int = 10,
                  nodes_per_cane: int = 5, above_node_m: float = 0.02, above_base_m: float = 0.01,
-                 max_approach_deg: float = 60.0):
+                 max_approach_deg: float = 60.0, rank: str = "length"):
         self.first_pound_nodes = first_pound_nodes
         self.per_pound_nodes = per_pound_nodes
         self.nodes_per_cane = nodes_per_cane
         self.above_node_m = above_node_m
         self.above_base_m = above_base_m
         self.max_approach_deg = max_approach_deg
+        self.rank = rank
         _check_number("first_pound_nodes", first_pound_nodes, 1, 500, integer=True)
         _check_number("per_pound_nodes", per_pound_nodes, 0, 200, integer=True)
         _check_number("nodes_per_cane", nodes_per_cane, 1, 30, integer=True)
+        if rank not in RANKS:
+            raise VineError(f"balanced rule: rank must be one of {', '.join(RANKS)}, got {rank!r}")
         _check_common(self)
 
     def get_params(self) -> dict:
         return {"rule": self.name, "first_pound_nodes": int(self.first_pound_nodes),
                 "per_pound_nodes": int(self.per_pound_nodes),
                 "nodes_per_cane": int(self.nodes_per_cane), "above_node_m": self.above_node_m,
-                "above_base_m": self.above_base_m, "max_approach_deg": self.max_approach_deg}
+                "above_base_m": self.above_base_m, "max_approach_deg": self.max_approach_deg,
+                "rank": self.rank}
 
     def apply(self, vc: VineCanes, pruning_weight_kg: float | None = None) -> VineCanes:
         if pruning_weight_kg is None or not math.isfinite(pruning_weight_kg):
@@ -155,8 +165,10 @@ class BalancedRule(_Rule):
         budget = balanced_nodes(pruning_weight_kg, self.first_pound_nodes, self.per_pound_nodes)
         own = [c for c in vc.canes if c.source_vine == THIS_VINE and c.attached
                and c.parent is None]
-        # the thickest canes carry the crop (the pencil-thick canes a pruner keeps)
-        own.sort(key=lambda c: -c.base_diameter_m())
+        # the most vigorous canes carry the crop: the longest, or the thickest (the pencil-thick
+        # canes a pruner's eye keeps); measured diameters at `small` barely rank the canes
+        # (Spearman ρ 0.1-0.2 against the truth, docs/canes.md), lengths do
+        own.sort(key=RANKS[self.rank])
         cuts, kept, left = [], {}, budget
         for c in own:
             keep = int(min(self.nodes_per_cane, left, c.n_nodes))

@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.stats import spearmanr
 
 from vinedata import format as F
 from vinedata.geometry import sample_segments
@@ -120,6 +121,7 @@ class CaneMetrics:
     median_length_error_attached: float  # observed length, canes attached to the cordon
     median_diameter_error_mm: float
     median_base_diameter_error_mm: float
+    base_diameter_rank_corr: float  # Spearman ρ, measured vs true base diameter, matched canes
     n_cut_pairs: int
     median_cut_error_m: float
     cut_recall: float  # true cuts on matched canes with a predicted cut
@@ -146,13 +148,19 @@ def cane_metrics(pred: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray,
     f1 = 2 * prec * rec / (prec + rec) if n_m else 0.0
     nan = float("nan")
     if not pairs:
-        return CaneMetrics(n_p, n_t, 0, prec, rec, f1, nan, nan, nan, nan, nan, nan, 0, nan, nan)
+        return CaneMetrics(n_p, n_t, 0, prec, rec, f1, nan, nan, nan, nan, nan, nan, nan, 0, nan,
+                           nan)
     attr = np.mean([P[p].source_vine == T[t].source_vine for p, t, _ in pairs])
     len_err = [abs(P[p].length_m - seen_len[t]) / max(seen_len[t], 1e-9) for p, t, _ in pairs]
     len_full = [abs(P[p].length_m - T[t].length_m) / T[t].length_m for p, t, _ in pairs]
     len_att = [e for e, (p, _, _) in zip(len_err, pairs) if P[p].attached and P[p].parent is None]
     d_err = [abs(P[p].mean_diameter_m - T[t].mean_diameter_m) * 1e3 for p, t, _ in pairs]
     b_err = [abs(P[p].base_diameter_m() - T[t].base_diameter_m()) * 1e3 for p, t, _ in pairs]
+    # can the measured diameters rank the canes, as the balanced rule does? (ties: mean ranks)
+    bd_p = np.array([P[p].base_diameter_m() for p, _, _ in pairs])
+    bd_t = np.array([T[t].base_diameter_m() for _, t, _ in pairs])
+    rank_corr = (float(spearmanr(bd_p, bd_t).statistic)
+                 if len(pairs) >= 3 and np.ptp(bd_p) > 0 and np.ptp(bd_t) > 0 else nan)
     pcut = {c.cane: c for c in pred.cuts}
     tcut = {c.cane: c for c in truth_canes.cuts}
     P_ids = {p: P[p].id for p, _, _ in pairs}
@@ -169,7 +177,7 @@ def cane_metrics(pred: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray,
     return CaneMetrics(
         n_p, n_t, n_m, prec, rec, f1, float(attr), float(np.median(len_err)),
         float(np.median(len_full)), float(np.median(len_att)) if len_att else nan,
-        float(np.median(d_err)), float(np.median(b_err)),
+        float(np.median(d_err)), float(np.median(b_err)), rank_corr,
         n_both, float(np.median(cut_err)) if cut_err else nan,
         n_both / n_tcut if n_tcut else nan)
 
@@ -195,13 +203,16 @@ def summarize_cane_metrics(rows: list[dict]) -> dict:
             **{k: med(k) for k in ("median_length_error", "median_length_error_full",
                                     "median_length_error_attached",
                                     "median_diameter_error_mm", "median_base_diameter_error_mm",
+                                    "base_diameter_rank_corr",
                                     "median_cut_error_m", "cut_recall")}}
 
 
 def score_canes(skel: Skeleton, points: np.ndarray, classes: np.ndarray | None,
                 truth: dict[str, np.ndarray], model=None, rule=None,
-                pruning_weight_kg: float | None = None, scan_id: str = "") -> tuple[dict, VineCanes]:
-    """Cane model of one skeleton scored against its truth (the same rule on both sides).
+                pruning_weight_kg: float | None = None, scan_id: str = "",
+                truth_rule=None) -> tuple[dict, VineCanes]:
+    """Cane model of one skeleton scored against its truth (the same rule on both sides,
+    unless `truth_rule` names another for the true canes).
 
     Returns the `CaneMetrics` as a dict (plus the model's seconds) and the cane model.
     """
@@ -216,5 +227,5 @@ def score_canes(skel: Skeleton, points: np.ndarray, classes: np.ndarray | None,
     vc = rule.apply(model.run(skel, points, classes, scan_id=scan_id), pruning_weight_kg)
     seconds = time.perf_counter() - t0
     tc, seen = true_canes(truth, model.internode_m, points)
-    tc = rule.apply(tc, pruning_weight_kg)
+    tc = (truth_rule or rule).apply(tc, pruning_weight_kg)
     return {**cane_metrics(vc, tc, seen).as_dict(), "seconds": seconds}, vc

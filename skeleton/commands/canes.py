@@ -41,6 +41,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="balanced: nodes per further pound (default 10)")
     p.add_argument("--nodes-per-cane", type=int, default=5,
                    help="balanced: nodes kept on each retained cane (default 5)")
+    p.add_argument("--rank", choices=("length", "diameter"), default="length",
+                   help="balanced: keep the nodes on the longest canes (default) or the "
+                        "thickest")
     pw = p.add_mutually_exclusive_group()
     pw.add_argument("--pruning-weights", metavar="FILE",
                     help="balanced: predicted pruning weight per scan (.json or .csv)")
@@ -160,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         rule_params = {"first_pound_nodes": args.first_pound_nodes,
                        "per_pound_nodes": args.per_pound_nodes,
-                       "nodes_per_cane": args.nodes_per_cane}
+                       "nodes_per_cane": args.nodes_per_cane, "rank": args.rank}
         if args.pruning_weights is None and args.pruning_weight_kg is None:
             raise VineError("--rule balanced needs --pruning-weights FILE or --pruning-weight-kg X "
                             "(the vine's predicted pruning weight)")
