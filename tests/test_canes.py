@@ -17,7 +17,7 @@ import pytest
 
 from skeleton.canes import BalancedRule, CaneError, CaneModel, SpurRule, make_rule
 from skeleton.canes.decompose import edge_classes
-from skeleton.canes.io import open_canes, read_scan_canes
+from skeleton.canes.io import open_canes, read_scan_canes, write_scan_canes
 from skeleton.canes.rules import KG_PER_LB, balanced_nodes
 from skeleton.canes.truth import cane_metrics, true_canes
 from skeleton.canes.vigor import pruned_cane_length_m, pruned_cane_volume_m3
@@ -353,8 +353,10 @@ def test_spur_rule_cuts_two_nodes_up_perpendicular_from_the_camera_side(vine_mod
     assert set(by_cane) >= {c.id for c in own_roots}
     a = nearest(vc, canes["A"])
     p = by_cane[a.id]
-    assert p.s_m == pytest.approx(2 * 0.10 + 0.02)
-    pos, t = a.point_at(0.22)
+    # counted from the cordon's surface: A's base is on the axis of the 2 cm (radius) arm
+    assert a.base_offset_m == pytest.approx(0.02)
+    assert p.s_m == pytest.approx(0.02 + 2 * 0.10 + 0.02)
+    pos, t = a.point_at(0.24)
     np.testing.assert_allclose(p.position, pos)
     assert abs(p.approach @ t) < 1e-9 and p.approach[1] > 0 and p.reachable
     assert p.keep_nodes == 2
@@ -380,7 +382,7 @@ def test_balanced_rule_keeps_the_budget_on_the_thickest_canes(vine_model):
     assert [keep[i] for i in order] == [5, 5, 2, 0]
     assert out.rule["node_budget"] == 12 and out.rule["kept_nodes"] == 12
     removed = next(c for c in out.cuts if c.cane == order[-1])
-    assert removed.s_m == pytest.approx(0.01)
+    assert removed.s_m == pytest.approx(0.02 + 0.01)  # 1 cm beyond the arm's surface
     with pytest.raises(VineError, match="predicted pruning weight"):
         rule.apply(vc, None)
     # ranked by length C (0.74 m) goes before the thicker B (0.73 m): A 0.86, E 0.76 m first
@@ -434,6 +436,11 @@ def test_against_truth_perfect_and_missing_one():
     m = cane_metrics(vc, rule.apply(tc), seen)
     assert (m.precision, m.recall, m.f1, m.attribution_accuracy) == (1.0, 1.0, 1.0, 1.0)
     assert m.median_length_error < 1e-9 and m.median_cut_error_m < 1e-9 and m.cut_recall == 1.0
+    # both sides count from the parent wood's surface: the arm's radius, a lateral's parent's
+    lateral = next(c for c in tc.canes if c.parent is not None)
+    assert lateral.base_offset_m == pytest.approx(0.0045)
+    assert sorted(round(c.base_offset_m, 4) for c in tc.canes) == \
+        sorted(round(c.base_offset_m, 4) for c in vc.canes) == [0.0045, 0.02, 0.02, 0.02, 0.02, 0.02]
     import dataclasses
 
     fewer = dataclasses.replace(vc, canes=vc.canes[1:])
@@ -503,6 +510,8 @@ def test_cli_writes_h5_and_json_and_reports_the_bad_scan(skeletons_h5, tmp_path,
         assert json.loads(f.attrs[F.A_FAILED]) == {"scan001": err[0].split("scan001: ")[1]}
     direct = SpurRule().apply(CaneModel().run(_load(skeletons_h5, "scan000")))
     assert len(back.canes) == len(direct.canes) == 6
+    assert [c.base_offset_m for c in back.canes] == pytest.approx([c.base_offset_m for c in direct.canes])
+    assert [c.n_nodes for c in back.canes] == [c.n_nodes for c in direct.canes]
     np.testing.assert_allclose([c.length_m for c in back.canes], [c.length_m for c in direct.canes])
     np.testing.assert_allclose([c.position for c in back.cuts], [c.position for c in direct.cuts])
     assert (figs / "scan000_canes.png").stat().st_size > 10_000
@@ -519,6 +528,21 @@ def test_cli_writes_h5_and_json_and_reports_the_bad_scan(skeletons_h5, tmp_path,
             "base_diameter_m", "mean_diameter_m", "nodes"} <= set(model["canes"][0])
     filed = json.loads(js.read_text())
     assert [s["scan"] for s in filed["scans"]] == ["scan000"]
+
+
+def test_a_cane_table_of_the_older_layout_reads_with_bases_on_the_axis(vine_model, tmp_path):
+    _, _, vc = vine_model
+    path = tmp_path / "old.h5"
+    with h5py.File(path, "w") as f:
+        write_scan_canes(f, vc)
+        g = f[F.scan_path("v")]
+        table = g[F.C_CANE_TABLE][()]
+        del g[F.C_CANE_TABLE]
+        g[F.C_CANE_TABLE] = table[:, :F.CANE_COLUMNS_V1]  # as written before base offsets
+    with h5py.File(path, "r") as f:
+        old = read_scan_canes(f, "v")
+    assert [c.base_offset_m for c in old.canes] == [0.0] * len(vc.canes)
+    assert max(c.base_offset_m for c in vc.canes) == pytest.approx(0.02)
 
 
 def _load(path, sid):

@@ -232,7 +232,9 @@ DAMAGE = [
     ("canes", lambda f: f[f"{S0}/{F.C_CUT_TABLE}"].__setitem__((0, 0), 99.0),
      f"{S0}/{F.C_CUT_TABLE}: cut on a cane id not in"),
     ("canes", lambda f: _put(f, f"{S0}/{F.C_CANE_TABLE}", np.zeros((2, 3))),
-     f"{S0}/{F.C_CANE_TABLE}: shape (2, 3), expected (N, 14)"),
+     f"{S0}/{F.C_CANE_TABLE}: shape (2, 3), expected (N, 15)"),
+    ("canes", lambda f: _put(f, f"{S0}/{F.C_CANE_TABLE}", np.zeros((2, 14))),
+     f"{S0}/{F.C_CANE_TABLE}: 14 columns, the layout before canes carried base_offset_m"),
     ("canes", lambda f: f[S0].attrs.__delitem__(F.A_MODEL), f"{S0}: attribute model missing"),
 ]
 

@@ -387,7 +387,8 @@ def export_path(scan_id: str, name: str) -> str:
 
 # ---- cane models (`vine skeleton canes`; written by skeleton.canes.io) ------------------------
 # /scans/<id>/cane_table float64 (K, len(CANE_COLUMNS)), one row per cane (parent -1: none;
-# source_vine 0 this vine, -1 left, +1 right); polylines float64 (P, 3), cane k's points are
+# source_vine 0 this vine, -1 left, +1 right; base_offset_m: base on the axis to the wood's
+# surface, where nodes count from); polylines float64 (P, 3), cane k's points are
 # rows polyline_offsets[k]:polyline_offsets[k + 1] (int64 (K + 1,)), base first;
 # cut_table float64 (Q, len(CUT_COLUMNS)); scan attr `model` (JSON: cordon, rule, params,
 # summary). Root attrs: skeletons (path), skeletons_sha256, method, failed (JSON scan -> reason).
@@ -401,7 +402,9 @@ A_METHOD = "method"
 A_FAILED = "failed"
 CANE_COLUMNS = ("id", "parent", "attached", "source_vine", "length_m", "base_diameter_m",
                 "mean_diameter_m", "nodes", "base_x", "base_y", "base_z", "tip_x", "tip_y",
-                "tip_z")
+                "tip_z", "base_offset_m")
+# cane tables written before canes carried a base offset (2026-12-22) have one column less
+CANE_COLUMNS_V1 = len(CANE_COLUMNS) - 1
 CUT_COLUMNS = ("cane", "x", "y", "z", "approach_x", "approach_y", "approach_z", "s_m",
                "keep_nodes", "reachable")
 

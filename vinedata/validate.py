@@ -373,6 +373,12 @@ def _check_canes(f: h5py.File, problems: list[str]) -> None:
     def scan(sid: str) -> None:
         where = F.scan_path(sid)
         g = f[where]
+        t = g.get(F.C_CANE_TABLE)
+        if (isinstance(t, h5py.Dataset) and t.ndim == 2 and t.shape[1] == F.CANE_COLUMNS_V1):
+            problems.append(f"{where}/{F.C_CANE_TABLE}: {F.CANE_COLUMNS_V1} columns, the layout "
+                            f"before canes carried base_offset_m: run 'vine skeleton canes' "
+                            f"again for cuts placed from the wood's surface")
+            return
         fields = {F.C_CANE_TABLE: (np.float64, (None, len(F.CANE_COLUMNS))),
                   F.C_POLYLINES: (np.float64, (None, 3)),
                   F.C_POLYLINE_OFFSETS: (np.int64, (None,)),

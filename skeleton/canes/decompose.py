@@ -32,7 +32,7 @@ from vinedata.errors import VineError
 from vinedata.geometry import edge_samples, points_at_arc
 
 from skeleton.canes.model import (LEFT_NEIGHBOUR, RIGHT_NEIGHBOUR, THIS_VINE, Cane, VineCanes,
-                                  check_number)
+                                  cane_samples, check_number, surface_offset)
 from skeleton.canes.trace import (Piece, adopt_fragments, bridge_gaps, branches, drop_barbs,
                                   duplicate_tracks, pair_junctions, split_kinks, trace_canes)
 from skeleton.model import Skeleton
@@ -436,10 +436,16 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
         if k is not None:
             new_id[k] = len(canes)
         tip_degree.append(int(deg[nodes[-1]]))
-        canes.append(Cane(id=len(canes), parent=pid,
-                          attached=bool(attached) and (parent is None or pid is not None),
-                          source_vine=source, polyline=poly, radius=rad, edges=edges,
-                          internode_m=p.internode_m))
+        attached = bool(attached) and (parent is None or pid is not None)
+        # nodes and cuts count from where the cane leaves the wood it grows on
+        offset = 0.0
+        if attached and pid is not None:
+            offset = surface_offset(poly[0], *cane_samples(canes[pid]), window_m=0.03)
+        elif attached:
+            offset = surface_offset(poly[0], cordon_pts, cordon_r)
+        canes.append(Cane(id=len(canes), parent=pid, attached=attached, source_vine=source,
+                          polyline=poly, radius=rad, edges=edges, internode_m=p.internode_m,
+                          base_offset_m=min(offset, 0.5 * float(w.sum()))))
     parent_ids = {c.parent for c in canes}
     parents = np.array([c.id in parent_ids for c in canes], bool)
     dup = np.zeros(len(canes), bool)

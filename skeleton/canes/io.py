@@ -28,7 +28,8 @@ __all__ = ["cane_table", "cut_table", "write_scan_canes", "write_canes_json", "r
 def cane_table(vc: VineCanes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(table (K, CANE_COLUMNS), polylines (P, 3), offsets (K + 1,)) of a cane model."""
     rows = [[c.id, -1 if c.parent is None else c.parent, float(c.attached), c.source_vine,
-             c.length_m, c.base_diameter_m(), c.mean_diameter_m, c.n_nodes, *c.base, *c.tip]
+             c.length_m, c.base_diameter_m(), c.mean_diameter_m, c.n_nodes, *c.base, *c.tip,
+             c.base_offset_m]
             for c in vc.canes]
     table = np.asarray(rows, np.float64).reshape(-1, len(F.CANE_COLUMNS))
     polys = [c.polyline for c in vc.canes]
@@ -94,6 +95,10 @@ def read_scan_canes(f, scan_id: str) -> VineCanes:
     except (KeyError, ValueError) as e:
         raise FormatError(f"{f.filename}: scan {scan_id}: unreadable cane model ({e})") from None
     col = {n: i for i, n in enumerate(F.CANE_COLUMNS)}
+    if table.ndim != 2 or table.shape[1] not in (len(F.CANE_COLUMNS), F.CANE_COLUMNS_V1):
+        raise FormatError(f"{f.filename}: scan {scan_id}: cane table of shape {table.shape}")
+    # a table of the older layout has no base offsets: its canes start at the axis (0)
+    has_offset = table.shape[1] == len(F.CANE_COLUMNS)
     internode = float(model["params"].get("internode_m", 0.1))
     canes = []
     for k, row in enumerate(table):
@@ -103,7 +108,8 @@ def read_scan_canes(f, scan_id: str) -> VineCanes:
                           attached=bool(row[col["attached"]]),
                           source_vine=int(row[col["source_vine"]]), polyline=poly,
                           radius=np.full(len(poly) - 1, 0.5 * row[col["mean_diameter_m"]]),
-                          edges=np.full(len(poly) - 1, -1, np.int64), internode_m=internode))
+                          edges=np.full(len(poly) - 1, -1, np.int64), internode_m=internode,
+                          base_offset_m=float(row[col["base_offset_m"]]) if has_offset else 0.0))
     cut = [CutPoint(cane=int(r[0]), position=r[1:4], approach=r[4:7], s_m=float(r[7]),
                     keep_nodes=int(r[8]), reachable=bool(r[9])) for r in cuts]
     cordon = model["cordon"]

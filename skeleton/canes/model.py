@@ -17,7 +17,7 @@ import numpy as np
 from vinedata.errors import VineError
 
 SCHEMA = "vineskel.canes"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: canes carry base_offset_m (nodes and cuts from the wood's surface)
 # source vine codes: the dataset's truth `vine_offset` convention
 THIS_VINE, LEFT_NEIGHBOUR, RIGHT_NEIGHBOUR = 0, -1, 1
 SOURCE_NAMES = {THIS_VINE: "this", LEFT_NEIGHBOUR: "left", RIGHT_NEIGHBOUR: "right"}
@@ -51,6 +51,11 @@ class Cane:
     radius: np.ndarray  # (k - 1,) per polyline segment, metres
     edges: np.ndarray  # (k - 1,) skeleton edge index per polyline segment
     internode_m: float
+    # arc length from the base (on the parent wood's axis) to where the cane leaves that
+    # wood's surface: the cordon's radius there (a lateral: its parent's); 0 for a fragment.
+    # Nodes are counted, and cuts placed, from the surface: a cut 1 cm "above the base"
+    # measured from the axis would lie inside a 2.4-6 cm cordon
+    base_offset_m: float = 0.0
 
     @property
     def base(self) -> np.ndarray:
@@ -85,8 +90,10 @@ class Cane:
 
     @property
     def n_nodes(self) -> int:
-        """Estimated node (bud) count: one node per internode along the cane."""
-        return int(np.floor(self.length_m / self.internode_m + 1e-9))
+        """Estimated node (bud) count: one node per internode along the cane beyond the
+        parent wood's surface."""
+        return int(np.floor(max(self.length_m - self.base_offset_m, 0.0) / self.internode_m
+                            + 1e-9))
 
     def volume_m3(self, from_m: float = 0.0) -> float:
         """Wood volume (Σ π r² L) of the cane beyond arc length `from_m` from its base."""
@@ -113,6 +120,7 @@ class Cane:
                 "length_m": round(self.length_m, 4),
                 "base_diameter_m": round(self.base_diameter_m(), 5),
                 "mean_diameter_m": round(self.mean_diameter_m, 5),
+                "base_offset_m": round(self.base_offset_m, 4),
                 "nodes": self.n_nodes}
 
 
@@ -187,6 +195,26 @@ class VineCanes:
 
     def to_json(self) -> str:
         return json.dumps(self.as_dict(), indent=1)
+
+
+def surface_offset(base: np.ndarray, samples: np.ndarray, radius: np.ndarray,
+                   window_m: float = 0.05) -> float:
+    """Distance from a base on the parent wood's axis to its surface: the median radius of
+    the parent's samples (`samples` (n, 3), `radius` (n,)) within `window_m` of the base,
+    the nearest sample's where none is (0 without samples)."""
+    if len(samples) == 0:
+        return 0.0
+    d = np.linalg.norm(np.asarray(samples, np.float64) - np.asarray(base, np.float64), axis=1)
+    near = d <= window_m
+    return float(np.median(radius[near]) if near.any() else radius[int(np.argmin(d))])
+
+
+def cane_samples(c: Cane, step_m: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """Points every `step_m` along a cane's polyline and the radius of the segment each is on."""
+    from vinedata.geometry import sample_segments
+
+    pts, seg = sample_segments(c.polyline[:-1], c.polyline[1:], step_m)
+    return pts, c.radius[seg]
 
 
 def _r(p) -> list[float]:

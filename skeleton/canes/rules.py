@@ -12,8 +12,9 @@
                                   `rank="diameter"` keeps the thickest instead, the pruner's
                                   eye, which stereo at `small` cannot rank by (docs/canes.md)
 
-Node k of a cane sits k internodes from its base (`Cane.internode_m`); a cut "just above
-node n" is `above_node_m` beyond it. Canes of neighbouring vines are never cut here (they
+Node k of a cane sits k internodes beyond where it leaves the parent wood's surface
+(`Cane.base_offset_m` from its base on the axis; `Cane.internode_m`); a cut "just above
+node n" is `above_node_m` beyond it, a cane removed is cut `above_base_m` beyond the surface. Canes of neighbouring vines are never cut here (they
 are their own vine's); laterals on a kept part of a cane are cut at their base, laterals
 beyond a cut fall with it. Fragments (canes whose base was not seen) get no cut: their nodes
 cannot be counted from the base. Each cut's approach is the camera-side direction (+y, the
@@ -64,10 +65,11 @@ class _Rule:
 
     def cut_at(self, cane: Cane, keep_nodes: int) -> CutPoint | None:
         """The cut that leaves `keep_nodes` nodes on the cane (None: it has no more)."""
+        # from where the cane leaves its parent wood's surface, not from the axis
         if keep_nodes == 0:
-            s = self.above_base_m
+            s = cane.base_offset_m + self.above_base_m
         else:
-            s = keep_nodes * cane.internode_m + self.above_node_m
+            s = cane.base_offset_m + keep_nodes * cane.internode_m + self.above_node_m
         if s >= cane.length_m:
             return None
         pos, tangent = cane.point_at(s)

@@ -27,9 +27,9 @@ from scipy.spatial import cKDTree
 from scipy.stats import spearmanr
 
 from vinedata import format as F
-from vinedata.geometry import sample_segments
+from vinedata.geometry import edge_samples, sample_segments
 
-from skeleton.canes.model import Cane, VineCanes
+from skeleton.canes.model import Cane, VineCanes, cane_samples, surface_offset
 from skeleton.canes.trace import overlap_counts
 from skeleton.evaluate.samples import observed_edges
 from skeleton.model import Skeleton
@@ -53,6 +53,9 @@ def true_canes(truth: dict[str, np.ndarray], internode_m: float, points: np.ndar
     start = np.nonzero(brk)[0]
     stop = np.append(start[1:], len(edges))
     is_cane = (truth["edge_class"] == F.CANE) & (truth["cane_age"] == 1)
+    old_wood = truth["edge_class"] == F.CORDON
+    wood_pts, wood_e = edge_samples(nodes, edges[old_wood], 0.01)
+    wood_r = radius[old_wood][wood_e]
     canes, seen_len, first_of = [], [], {}
     for a, b in zip(start, stop):
         if not is_cane[a]:
@@ -65,9 +68,13 @@ def true_canes(truth: dict[str, np.ndarray], internode_m: float, points: np.ndar
         first_of.setdefault(cid, k)
         seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
         seen_len.append(float(seg[seen[e]].sum()))
+        # as the model measures it: the cordon's radius at the base, a lateral's parent's
+        offset = (surface_offset(poly[0], *cane_samples(canes[parent]), window_m=0.03)
+                  if parent is not None else surface_offset(poly[0], wood_pts, wood_r))
         canes.append(Cane(id=k, parent=parent, attached=True,
                           source_vine=int(truth["vine_offset"][a]), polyline=poly,
-                          radius=radius[e], edges=e, internode_m=internode_m))
+                          radius=radius[e], edges=e, internode_m=internode_m,
+                          base_offset_m=min(offset, 0.5 * float(seg.sum()))))
     vc = VineCanes(scan_id="truth", canes=canes, cuts=[], cordon_extent_x=(np.nan, np.nan),
                    cordon_z_m=np.nan, trunk_x_m=np.nan)
     return vc, np.asarray(seen_len)
