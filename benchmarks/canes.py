@@ -62,6 +62,7 @@ ROWS = {r: REALISTIC_ROWS[r] for r in ("realistic", "depth", "oracle")}
 
 def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
     from skeleton.canes import BalancedRule, CaneModel, SpurRule
+    from skeleton.canes.decompose import point_views
     from skeleton.canes.truth import score_canes, summarize_cane_metrics
     from skeleton.canes.vigor import own_cane_volume_m3, pruned_cane_length_m, pruned_cane_volume_m3
     from skeleton.io import load_batch_skeleton
@@ -86,8 +87,9 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
             cloud = load_scan_cloud(clouds, sid)
             keep = np.isin(cloud.classes, (F.CANE, F.CORDON))
             pts, cls = np.asarray(cloud.points[keep], np.float64), cloud.classes[keep]
+            views = point_views(cloud.provenance[keep], cloud.poses)
             sk = load_batch_skeleton(skels, sid, "graph")
-            s, vc = score_canes(sk, pts, cls, truth, model, spur, scan_id=sid)
+            s, vc = score_canes(sk, pts, cls, truth, model, spur, scan_id=sid, views=views)
             spur_rows.append({"scan": sid, **s})
             aligned_rows.append(aligned_cane_metrics(sk, vc, pts, truth, model.internode_m, spur))
             feat[sid] = (pruned_cane_volume_m3(vc), own_cane_volume_m3(vc),
@@ -95,14 +97,14 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
                          pruned_cane_length_m(vc))
             if np.isfinite(predicted[sid]):
                 b, _ = score_canes(sk, pts, cls, truth, model, balanced,
-                                   max(float(predicted[sid]), 0.0), scan_id=sid)
+                                   max(float(predicted[sid]), 0.0), scan_id=sid, views=views)
                 bal_rows.append(b)
                 b, _ = score_canes(sk, pts, cls, truth, model, by_length,
-                                   max(float(predicted[sid]), 0.0), scan_id=sid)
+                                   max(float(predicted[sid]), 0.0), scan_id=sid, views=views)
                 len_rows.append(b)
                 b, _ = score_canes(sk, pts, cls, truth, model, by_length,
                                    max(float(predicted[sid]), 0.0), scan_id=sid,
-                                   truth_rule=balanced)
+                                   truth_rule=balanced, views=views)
                 cross_rows.append(b)
     out = {"row": row, "scans": len(spur_rows),
            "canes": summarize_cane_metrics(spur_rows),
@@ -199,6 +201,7 @@ STEP_VARIANTS = {"none": _OFF,
 def step_ablation(work: Path, row: str) -> dict:
     """Cane instance scores of the model with each tracing step on and off, on one row."""
     from skeleton.canes import CaneModel
+    from skeleton.canes.decompose import point_views
     from skeleton.canes.truth import score_canes, summarize_cane_metrics
     from skeleton.io import load_batch_skeleton
     from vinedata.clouds.file import cloud_scan_ids, load_scan_cloud
@@ -212,10 +215,11 @@ def step_ablation(work: Path, row: str) -> dict:
             keep = np.isin(cloud.classes, (F.CANE, F.CORDON))
             inputs.append((sid, load_batch_skeleton(skels, sid, "graph"),
                            np.asarray(cloud.points[keep], np.float64), cloud.classes[keep],
-                           vf.scan(sid).truth_skeleton()))
+                           vf.scan(sid).truth_skeleton(),
+                           point_views(cloud.provenance[keep], cloud.poses)))
     return {name: summarize_cane_metrics([
-        score_canes(sk, pts, cls, truth, CaneModel(**kw), scan_id=sid)[0]
-        for sid, sk, pts, cls, truth in inputs]) for name, kw in STEP_VARIANTS.items()}
+        score_canes(sk, pts, cls, truth, CaneModel(**kw), scan_id=sid, views=views)[0]
+        for sid, sk, pts, cls, truth, views in inputs]) for name, kw in STEP_VARIANTS.items()}
 
 
 def main(argv=None) -> int:

@@ -530,6 +530,35 @@ def test_cli_writes_h5_and_json_and_reports_the_bad_scan(skeletons_h5, tmp_path,
     assert [s["scan"] for s in filed["scans"]] == ["scan000"]
 
 
+def test_silhouette_radius_reads_the_width_across_the_line_of_sight_not_the_depth():
+    from skeleton.canes.decompose import point_views, silhouette_radius
+
+    # a 2 cm (radius) cordon along x, seen by two cameras 1 m in front; each pixel row across
+    # the silhouette samples it evenly, and every point's depth is off by 8 mm (stereo-like)
+    rng = np.random.default_rng(3)
+    centres = np.array([[-0.2, -1.0, 1.7], [0.2, -1.0, 1.75]])
+    pts, cam = [], []
+    for k, c in enumerate(centres):
+        x = rng.uniform(-0.1, 0.1, 3000)
+        u = rng.uniform(-0.02, 0.02, 3000)  # lateral offset: up/down as this camera sees it
+        surf = np.column_stack([x, -np.sqrt(0.02**2 - u**2), 1.7 + u])
+        ray = surf - c
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+        pts.append(surf + ray * rng.normal(0, 0.008, (3000, 1)))
+        cam.append(np.full(3000, k))
+    pts, cam = np.concatenate(pts), np.concatenate(cam)
+    r = silhouette_radius(np.array([0.0, 0.0, 1.7]), np.array([1.0, 0, 0]), pts, cam, centres)
+    assert r == pytest.approx(0.02, abs=0.001)
+    # too few points within the window: no estimate
+    assert np.isnan(silhouette_radius(np.array([1.0, 0, 1.7]), np.array([1.0, 0, 0]), pts, cam,
+                                      centres))
+    # provenance (pair, position, row, column) and poses give each point's camera
+    poses = {"side": np.tile(np.eye(4), (7, 1, 1))}
+    poses["side"][3, :3, 3] = [1, 2, 3]
+    cams, cen = point_views(np.array([[0, 3, 10, 20], [1, 0, 5, 5]]), poses)
+    assert cams.tolist() == [3, 7] and cen[3].tolist() == [1, 2, 3] and np.isnan(cen[7]).all()
+
+
 def test_a_cane_table_of_the_older_layout_reads_with_bases_on_the_axis(vine_model, tmp_path):
     _, _, vc = vine_model
     path = tmp_path / "old.h5"

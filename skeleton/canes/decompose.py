@@ -10,6 +10,7 @@
                      (`skeleton.canes.trace`: pair_junctions, bridge_gaps, split_kinks)
     cordon_axis      the cordon's axis without the bumps where canes join it
     base_on_axis     where a cane meets the cordon's axis
+    silhouette_radius the cordon's radius at a base from its width in each camera's view
     attribute        this vine / left / right neighbour, from where the base sits
     CaneModel.run    the steps above in order -> `VineCanes` (cuts by a rule: `rules`)
 
@@ -39,6 +40,7 @@ from skeleton.model import Skeleton
 
 __all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent", "stubs",
            "branches", "base_nodes", "cordon_axis", "base_on_axis", "trace_canes", "attribute",
+           "point_views", "silhouette_radius",
            "CONCORD_INTERNODE_M", "CONCORD_VINE_SPACING_M"]
 
 # Internode length of the default node (bud) count. The Oxford Companion to Wine (3rd ed.,
@@ -267,6 +269,61 @@ def stubs(canes: list[Cane], tip_degree: np.ndarray, stub_m: float = 0.2) -> np.
                      for c, d in zip(canes, tip_degree)], bool)
 
 
+# ---- the wood's surface at a base -----------------------------------------------------------
+def point_views(provenance: np.ndarray, poses: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(camera index per point (N,), camera centres (C, 3)) of a clouds file's points, from
+    their `provenance` (pair index, position, row, column) and the cloud's camera-to-world
+    `poses` (pair -> (7, 4, 4)); a pair without poses has NaN centres."""
+    prov = np.asarray(provenance)
+    centres = np.full((len(F.PAIRS) * F.N_POSITIONS, 3), np.nan)
+    for i, pair in enumerate(F.PAIRS):
+        if pair in poses:
+            c = np.asarray(poses[pair], np.float64)[:, :3, 3]
+            centres[i * F.N_POSITIONS:i * F.N_POSITIONS + len(c)] = c
+    cam = prov[:, 0].astype(np.int64) * F.N_POSITIONS + prov[:, 1].astype(np.int64)
+    return cam, centres
+
+
+def silhouette_radius(base: np.ndarray, axis_dir: np.ndarray, points: np.ndarray,
+                      camera: np.ndarray, centres: np.ndarray, window_m: float = 0.06,
+                      min_points: int = 15) -> float:
+    """The wood's radius at `base` (on its axis, along `axis_dir`) from its width as each
+    camera saw it; NaN when no camera has `min_points` of `points` within `window_m`.
+
+    A camera's pixels sample the wood evenly across its silhouette, so the points' offsets
+    along the lateral direction (across the axis and the line of sight) are uniform on
+    [-r, r] and their interquartile range is r. Depth errors run along the line of sight and
+    barely move that offset, where they pull a circle fitted to the visible half towards the
+    camera (the cordon's fitted radius runs about 6 mm low at `small`). The median over the
+    cameras is returned.
+    """
+    base = np.asarray(base, np.float64)
+    d = np.asarray(axis_dir, np.float64)
+    d = d / max(np.linalg.norm(d), 1e-12)
+    near = np.linalg.norm(points - base, axis=1) <= window_m
+    est = []
+    for k in np.unique(camera[near]):
+        q = points[near & (camera == k)]
+        if len(q) < min_points or not np.isfinite(centres[k]).all():
+            continue
+        lat = np.cross(d, base - centres[k])
+        n = np.linalg.norm(lat)
+        if n < 1e-9:
+            continue
+        lo, hi = np.percentile((q - base) @ (lat / n), [25, 75])
+        est.append(hi - lo)
+    return float(np.median(est)) if est else float("nan")
+
+
+def _axis_direction(axis_pts: np.ndarray, at: np.ndarray, window_m: float = 0.1) -> np.ndarray:
+    """The cordon axis' direction near `at`: the principal axis of its samples within
+    `window_m` (along the row, x, where fewer than three are)."""
+    q = axis_pts[np.linalg.norm(axis_pts - at, axis=1) <= window_m]
+    if len(q) < 3:
+        return np.array([1.0, 0.0, 0.0])
+    return np.linalg.svd(q - q.mean(axis=0), full_matrices=False)[2][0]
+
+
 # ---- step 7: attribution ------------------------------------------------------------------
 def attribute(base: np.ndarray, extent: tuple[float, float]) -> int:
     """This vine when the base lies within the cordon's extent along the row, else the side.
@@ -346,16 +403,20 @@ class CaneModel:
         return {k: getattr(self, k) for k in self.RANGES}
 
     def run(self, skel: Skeleton, points: np.ndarray | None = None,
-            classes: np.ndarray | None = None, scan_id: str = "") -> VineCanes:
+            classes: np.ndarray | None = None, scan_id: str = "",
+            views: tuple[np.ndarray, np.ndarray] | None = None) -> VineCanes:
         """The per-cane model of one skeleton: the steps above, in order (no cuts yet).
 
         `points`, `classes`: the labelled skeleton input (cane and cordon points), for the
-        edge classes; without them the classes come from thickness alone.
+        edge classes; without them the classes come from thickness alone. `views`: the
+        camera of each point and the camera centres (`point_views`), for the cordon's radius
+        at each base from its silhouette (`silhouette_radius`); without them, or where too
+        few cordon points are seen, the skeleton's radius.
         """
-        return _run(self, skel, points, classes, scan_id)
+        return _run(self, skel, points, classes, scan_id, views)
 
 
-def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCanes:
+def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str, views=None) -> VineCanes:
     if len(skel.edges) == 0:
         raise CaneError("empty skeleton")
     deg = np.bincount(skel.edges.ravel(), minlength=len(skel.nodes))
@@ -381,6 +442,11 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
     axis_pts = cordon_axis(skel, cordon, arms, window_m=p.axis_window_m)
     axis = cKDTree(axis_pts) if len(axis_pts) else None
     near = cKDTree(cordon_pts) if len(cordon_pts) else None
+    sil = None  # the cordon's labelled points with their cameras, for silhouette radii
+    if views is not None and points is not None and classes is not None and axis is not None:
+        on = np.asarray(classes) == F.CORDON
+        cam, centres = views
+        sil = (np.asarray(points, np.float64)[on], np.asarray(cam)[on], centres)
     canes: list[Cane] = []
     new_id: dict[int, int] = {}
     dropped = thick = 0
@@ -443,6 +509,9 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str) -> VineCan
             offset = surface_offset(poly[0], *cane_samples(canes[pid]), window_m=0.03)
         elif attached:
             offset = surface_offset(poly[0], cordon_pts, cordon_r)
+            if sil is not None:
+                r = silhouette_radius(poly[0], _axis_direction(axis_pts, poly[0]), *sil)
+                offset = r if np.isfinite(r) else offset
         canes.append(Cane(id=len(canes), parent=pid, attached=attached, source_vine=source,
                           polyline=poly, radius=rad, edges=edges, internode_m=p.internode_m,
                           base_offset_m=min(offset, 0.5 * float(w.sum()))))

@@ -217,9 +217,9 @@ def summarize_cane_metrics(rows: list[dict]) -> dict:
 def score_canes(skel: Skeleton, points: np.ndarray, classes: np.ndarray | None,
                 truth: dict[str, np.ndarray], model=None, rule=None,
                 pruning_weight_kg: float | None = None, scan_id: str = "",
-                truth_rule=None) -> tuple[dict, VineCanes]:
+                truth_rule=None, views=None) -> tuple[dict, VineCanes]:
     """Cane model of one skeleton scored against its truth (the same rule on both sides,
-    unless `truth_rule` names another for the true canes).
+    unless `truth_rule` names another for the true canes; `views`: `CaneModel.run`'s).
 
     Returns the `CaneMetrics` as a dict (plus the model's seconds) and the cane model.
     """
@@ -231,7 +231,8 @@ def score_canes(skel: Skeleton, points: np.ndarray, classes: np.ndarray | None,
     model = model or CaneModel()
     rule = rule or SpurRule()
     t0 = time.perf_counter()
-    vc = rule.apply(model.run(skel, points, classes, scan_id=scan_id), pruning_weight_kg)
+    vc = rule.apply(model.run(skel, points, classes, scan_id=scan_id, views=views),
+                    pruning_weight_kg)
     seconds = time.perf_counter() - t0
     tc, seen = true_canes(truth, model.internode_m, points)
     tc = (truth_rule or rule).apply(tc, pruning_weight_kg)

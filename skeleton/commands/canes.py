@@ -111,18 +111,21 @@ def scan_job(job):
         import time
 
         sk = load_batch_skeleton(skeletons, sid, method)
-        pts = cls = None
+        pts = cls = views = None
         if clouds is not None:
             import numpy as np
 
             from vinedata import format as F
             from vinedata.clouds.file import load_scan_cloud
 
+            from skeleton.canes.decompose import point_views
+
             cloud = load_scan_cloud(clouds, sid)
             keep = np.isin(cloud.classes, (F.CANE, F.CORDON))
             pts, cls = np.asarray(cloud.points[keep], np.float64), cloud.classes[keep]
+            views = point_views(cloud.provenance[keep], cloud.poses)
         t0 = time.perf_counter()
-        vc = CaneModel(**model_params).run(sk, pts, cls, scan_id=sid)
+        vc = CaneModel(**model_params).run(sk, pts, cls, scan_id=sid, views=views)
         vc = make_rule(rule_name, **rule_params).apply(vc, pw)
         # the points travel back to the main process only to be drawn
         return sid, vc, None, time.perf_counter() - t0, pts if want_points else None

@@ -199,6 +199,7 @@ def evaluate_scan(job: ScanJob) -> tuple[list[dict], list[dict], list[str]]:
         points = _skeleton_input(cloud)
         point_classes = cloud.classes[np.isin(cloud.classes, (F.CANE, F.CORDON))] \
             if job.canes else None
+        point_cams = _cane_views(cloud) if job.canes else None
         views = list(scan_views(scan, poses=_poses(scan, cloud, job.poses), masks_path=job.masks,
                                 mask_classes=job.mask_classes,
                                 with_images=job.overlay_dir is not None))
@@ -228,7 +229,7 @@ def evaluate_scan(job: ScanJob) -> tuple[list[dict], list[dict], list[str]]:
             row.update(ground_truth_metrics(skel, truth, cloud=points,
                                             edge_class=truth_arrays.get("edge_class")).as_dict())
             if job.canes and m != TRUTH:
-                row.update(_cane_columns(skel, points, point_classes, truth_arrays))
+                row.update(_cane_columns(skel, points, point_classes, truth_arrays, point_cams))
         rows.append(row)
         images.extend({"scan": sid, "method": m, **r} for r in rep.per_image)
         if job.overlay_dir is not None:
@@ -242,13 +243,21 @@ CANE_KEYS = ("f1", "precision", "recall", "attribution_accuracy", "median_length
              "n_matched", "seconds")
 
 
-def _cane_columns(skel: Skeleton, points, classes, truth_arrays) -> dict:
+def _cane_views(cloud):
+    """The camera of each skeleton-input point and the camera centres, for the cane model."""
+    from skeleton.canes.decompose import point_views
+
+    keep = np.isin(cloud.classes, (F.CANE, F.CORDON))
+    return point_views(cloud.provenance[keep], cloud.poses)
+
+
+def _cane_columns(skel: Skeleton, points, classes, truth_arrays, views=None) -> dict:
     """The per-cane model's scores as `cane_*` columns (NaN where no model could be made)."""
     from skeleton.canes.decompose import CaneError
     from skeleton.canes.truth import score_canes
 
     try:
-        scores, _ = score_canes(skel, points, classes, truth_arrays)
+        scores, _ = score_canes(skel, points, classes, truth_arrays, views=views)
     except CaneError as e:
         warnings.warn(f"cane model: {e}", stacklevel=2)
         return {f"cane_{k}": math.nan for k in CANE_KEYS}
