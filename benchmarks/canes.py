@@ -20,7 +20,8 @@ prediction), its nodes on the thickest canes (`rank="diameter"`) and on the long
 (`rank="length"`, the default), each against the same rule applied to the true canes, and the longest
 against the thickest true canes (the pruner's criterion on the truth); the Spearman
 rank correlation of measured and true base diameters of the matched canes (median over
-scans: whether the diameters can rank canes at all); seconds per scan of the cane model
+scans: whether the diameters can rank canes at all); the median error of attached canes'
+base positions and of their surface offsets (`Cane.base_offset_m`); seconds per scan of the cane model
 on top of the skeleton.
 
 Vigor: the five-feature model against the same five plus an attributed-cane feature
@@ -251,7 +252,8 @@ def main(argv=None) -> int:
                 res[r]["steps"] = step_ablation(work, r)
     head = ("| row | scans | cane P | cane R | cane F1 | cane F1 aligned* | attribution | length err (seen) | "
             "length err (full) | length err (attached) | diameter err mm | spur cut err cm | cut recall | "
-            "balanced cut err cm (thickest / longest / longest vs thickest on the truth) | diameter rank ρ | s/scan | vigor R² five | five + canes | gain (mean ± std) | "
+            "balanced cut err cm (thickest / longest / longest vs thickest on the truth) | diameter rank ρ | "
+            "base err mm | surface offset err mm | s/scan | vigor R² five | five + canes | gain (mean ± std) | "
             "canes alone | + canes (whole): gain | whole alone | cane voxels alone |")
     print(head)
     print("|" + " --- |" * (head.count("|") - 1))
@@ -267,7 +269,8 @@ def main(argv=None) -> int:
               f"{c['median_diameter_error_mm']:.2f} | "
               f"{c['median_cut_error_m'] * 100:.1f} | {c['cut_recall']:.2f} | "
               f"{'-' if bal is None else f'{bal * 100:.1f} / {bal_len * 100:.1f} / {bal_x * 100:.1f}'} | "
-              f"{c['base_diameter_rank_corr']:.2f} | {v['seconds_per_scan']:.2f} | "
+              f"{c['base_diameter_rank_corr']:.2f} | {c['median_base_error_mm']:.1f} | "
+              f"{c['median_base_offset_error_mm']:.1f} | {v['seconds_per_scan']:.2f} | "
               + (f"{g['five']['r2_mean']:.3f} | {g['five + attributed canes']['r2_mean']:.3f} | "
                  f"{g['r2_gain_mean']:+.3f} ± {g['r2_gain_std']:.3f} | "
                  f"{g['attributed canes alone']['r2_mean']:.3f} | "

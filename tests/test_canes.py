@@ -436,6 +436,7 @@ def test_against_truth_perfect_and_missing_one():
     m = cane_metrics(vc, rule.apply(tc), seen)
     assert (m.precision, m.recall, m.f1, m.attribution_accuracy) == (1.0, 1.0, 1.0, 1.0)
     assert m.median_length_error < 1e-9 and m.median_cut_error_m < 1e-9 and m.cut_recall == 1.0
+    assert m.median_base_error_mm < 1e-6 and m.median_base_offset_error_mm < 1e-6
     # both sides count from the parent wood's surface: the arm's radius, a lateral's parent's
     lateral = next(c for c in tc.canes if c.parent is not None)
     assert lateral.base_offset_m == pytest.approx(0.0045)

@@ -129,6 +129,8 @@ class CaneMetrics:
     median_diameter_error_mm: float
     median_base_diameter_error_mm: float
     base_diameter_rank_corr: float  # Spearman ρ, measured vs true base diameter, matched canes
+    median_base_error_mm: float  # base position, matched canes attached to the cordon
+    median_base_offset_error_mm: float  # |base_offset_m| difference, the same canes
     n_cut_pairs: int
     median_cut_error_m: float
     cut_recall: float  # true cuts on matched canes with a predicted cut
@@ -155,12 +157,15 @@ def cane_metrics(pred: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray,
     f1 = 2 * prec * rec / (prec + rec) if n_m else 0.0
     nan = float("nan")
     if not pairs:
-        return CaneMetrics(n_p, n_t, 0, prec, rec, f1, nan, nan, nan, nan, nan, nan, nan, 0, nan,
-                           nan)
+        return CaneMetrics(n_p, n_t, 0, prec, rec, f1, nan, nan, nan, nan, nan, nan, nan, nan,
+                           nan, 0, nan, nan)
     attr = np.mean([P[p].source_vine == T[t].source_vine for p, t, _ in pairs])
     len_err = [abs(P[p].length_m - seen_len[t]) / max(seen_len[t], 1e-9) for p, t, _ in pairs]
     len_full = [abs(P[p].length_m - T[t].length_m) / T[t].length_m for p, t, _ in pairs]
+    rooted = [(p, t) for p, t, _ in pairs if P[p].attached and P[p].parent is None]
     len_att = [e for e, (p, _, _) in zip(len_err, pairs) if P[p].attached and P[p].parent is None]
+    base_err = [float(np.linalg.norm(P[p].base - T[t].base)) * 1e3 for p, t in rooted]
+    off_err = [abs(P[p].base_offset_m - T[t].base_offset_m) * 1e3 for p, t in rooted]
     d_err = [abs(P[p].mean_diameter_m - T[t].mean_diameter_m) * 1e3 for p, t, _ in pairs]
     b_err = [abs(P[p].base_diameter_m() - T[t].base_diameter_m()) * 1e3 for p, t, _ in pairs]
     # can the measured diameters rank the canes, as the balanced rule does? (ties: mean ranks)
@@ -185,7 +190,8 @@ def cane_metrics(pred: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray,
         n_p, n_t, n_m, prec, rec, f1, float(attr), float(np.median(len_err)),
         float(np.median(len_full)), float(np.median(len_att)) if len_att else nan,
         float(np.median(d_err)), float(np.median(b_err)), rank_corr,
-        n_both, float(np.median(cut_err)) if cut_err else nan,
+        float(np.median(base_err)) if base_err else nan,
+        float(np.median(off_err)) if off_err else nan, n_both, float(np.median(cut_err)) if cut_err else nan,
         n_both / n_tcut if n_tcut else nan)
 
 
@@ -210,7 +216,8 @@ def summarize_cane_metrics(rows: list[dict]) -> dict:
             **{k: med(k) for k in ("median_length_error", "median_length_error_full",
                                     "median_length_error_attached",
                                     "median_diameter_error_mm", "median_base_diameter_error_mm",
-                                    "base_diameter_rank_corr",
+                                    "base_diameter_rank_corr", "median_base_error_mm",
+                                    "median_base_offset_error_mm",
                                     "median_cut_error_m", "cut_recall")}}
 
 
