@@ -63,8 +63,8 @@ ROWS = {r: REALISTIC_ROWS[r] for r in ("realistic", "depth", "oracle")}
 
 def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
     from skeleton.canes import BalancedRule, CaneModel, SpurRule
-    from skeleton.canes.decompose import point_views
-    from skeleton.canes.truth import score_canes, summarize_cane_metrics
+    from skeleton.canes.decompose import model_inputs
+    from skeleton.canes.truth import rule_metrics, score_canes, summarize_cane_metrics, true_canes
     from skeleton.canes.vigor import own_cane_volume_m3, pruned_cane_length_m, pruned_cane_volume_m3
     from skeleton.io import load_batch_skeleton
     from skeleton.vigor.features import feature_table
@@ -85,10 +85,7 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
     with VineFile(dataset) as vf:
         for sid in table.scan_ids:
             truth = vf.scan(sid).truth_skeleton()
-            cloud = load_scan_cloud(clouds, sid)
-            keep = np.isin(cloud.classes, (F.CANE, F.CORDON))
-            pts, cls = np.asarray(cloud.points[keep], np.float64), cloud.classes[keep]
-            views = point_views(cloud.provenance[keep], cloud.poses)
+            pts, cls, views = model_inputs(load_scan_cloud(clouds, sid))
             sk = load_batch_skeleton(skels, sid, "graph")
             s, vc = score_canes(sk, pts, cls, truth, model, spur, scan_id=sid, views=views)
             spur_rows.append({"scan": sid, **s})
@@ -97,16 +94,12 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
                          *true_cane_feature(truth, pts, model.internode_m, spur),
                          pruned_cane_length_m(vc))
             if np.isfinite(predicted[sid]):
-                b, _ = score_canes(sk, pts, cls, truth, model, balanced,
-                                   max(float(predicted[sid]), 0.0), scan_id=sid, views=views)
-                bal_rows.append(b)
-                b, _ = score_canes(sk, pts, cls, truth, model, by_length,
-                                   max(float(predicted[sid]), 0.0), scan_id=sid, views=views)
-                len_rows.append(b)
-                b, _ = score_canes(sk, pts, cls, truth, model, by_length,
-                                   max(float(predicted[sid]), 0.0), scan_id=sid,
-                                   truth_rule=balanced, views=views)
-                cross_rows.append(b)
+                # the same cane model under the balanced rule's variants (traced once)
+                pw = max(float(predicted[sid]), 0.0)
+                tc, seen = true_canes(truth, model.internode_m, pts)
+                bal_rows.append(rule_metrics(vc, tc, seen, balanced, pw))
+                len_rows.append(rule_metrics(vc, tc, seen, by_length, pw))
+                cross_rows.append(rule_metrics(vc, tc, seen, by_length, pw, truth_rule=balanced))
     out = {"row": row, "scans": len(spur_rows),
            "canes": summarize_cane_metrics(spur_rows),
            "canes_aligned": summarize_cane_metrics(aligned_rows),
@@ -202,7 +195,7 @@ STEP_VARIANTS = {"none": _OFF,
 def step_ablation(work: Path, row: str) -> dict:
     """Cane instance scores of the model with each tracing step on and off, on one row."""
     from skeleton.canes import CaneModel
-    from skeleton.canes.decompose import point_views
+    from skeleton.canes.decompose import model_inputs
     from skeleton.canes.truth import score_canes, summarize_cane_metrics
     from skeleton.io import load_batch_skeleton
     from vinedata.clouds.file import cloud_scan_ids, load_scan_cloud
@@ -212,12 +205,9 @@ def step_ablation(work: Path, row: str) -> dict:
     inputs = []
     with VineFile(work / "synth.h5") as vf:
         for sid in cloud_scan_ids(clouds):
-            cloud = load_scan_cloud(clouds, sid)
-            keep = np.isin(cloud.classes, (F.CANE, F.CORDON))
-            inputs.append((sid, load_batch_skeleton(skels, sid, "graph"),
-                           np.asarray(cloud.points[keep], np.float64), cloud.classes[keep],
-                           vf.scan(sid).truth_skeleton(),
-                           point_views(cloud.provenance[keep], cloud.poses)))
+            pts, cls, views = model_inputs(load_scan_cloud(clouds, sid))
+            inputs.append((sid, load_batch_skeleton(skels, sid, "graph"), pts, cls,
+                           vf.scan(sid).truth_skeleton(), views))
     return {name: summarize_cane_metrics([
         score_canes(sk, pts, cls, truth, CaneModel(**kw), scan_id=sid, views=views)[0]
         for sid, sk, pts, cls, truth, views in inputs]) for name, kw in STEP_VARIANTS.items()}

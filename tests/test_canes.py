@@ -560,6 +560,23 @@ def test_silhouette_radius_reads_the_width_across_the_line_of_sight_not_the_dept
     assert cams.tolist() == [3, 7] and cen[3].tolist() == [1, 2, 3] and np.isnan(cen[7]).all()
 
 
+def test_the_model_takes_the_cordon_radius_from_its_silhouette_where_a_camera_saw_it(vine_model):
+    sk, canes, plain = vine_model
+    # the left arm as one camera saw it: 3 cm thick, where the skeleton says 2 cm
+    rng = np.random.default_rng(0)
+    x, u = rng.uniform(-0.9, 0.0, 20000), rng.uniform(-0.03, 0.03, 20000)
+    pts = np.column_stack([x, -np.sqrt(0.03**2 - u**2), 1.7 + u])
+    cls = np.full(len(pts), F.CORDON, np.uint8)
+    centres = np.full((2 * F.N_POSITIONS, 3), np.nan)
+    centres[0] = [-0.5, -1.0, 1.7]
+    vc = CaneModel().run(sk, pts, cls, scan_id="v", views=(np.zeros(len(pts), np.int64), centres))
+    for k in "AE":  # on the seen arm: the silhouette's radius
+        assert nearest(plain, canes[k]).base_offset_m == pytest.approx(0.02)
+        assert nearest(vc, canes[k]).base_offset_m == pytest.approx(0.03, abs=0.0015)
+    for k in "BC":  # the right arm has no cordon points: the skeleton's radius stays
+        assert nearest(vc, canes[k]).base_offset_m == pytest.approx(0.02)
+
+
 def test_a_cane_table_of_the_older_layout_reads_with_bases_on_the_axis(vine_model, tmp_path):
     _, _, vc = vine_model
     path = tmp_path / "old.h5"

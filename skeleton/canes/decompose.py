@@ -40,7 +40,7 @@ from skeleton.model import Skeleton
 
 __all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent", "stubs",
            "branches", "base_nodes", "cordon_axis", "base_on_axis", "trace_canes", "attribute",
-           "point_views", "silhouette_radius",
+           "point_views", "silhouette_radius", "model_inputs",
            "CONCORD_INTERNODE_M", "CONCORD_VINE_SPACING_M"]
 
 # Internode length of the default node (bud) count. The Oxford Companion to Wine (3rd ed.,
@@ -286,7 +286,7 @@ def point_views(provenance: np.ndarray, poses: dict[str, np.ndarray]) -> tuple[n
 
 def silhouette_radius(base: np.ndarray, axis_dir: np.ndarray, points: np.ndarray,
                       camera: np.ndarray, centres: np.ndarray, window_m: float = 0.06,
-                      min_points: int = 15) -> float:
+                      min_points: int = 15, tree: cKDTree | None = None) -> float:
     """The wood's radius at `base` (on its axis, along `axis_dir`) from its width as each
     camera saw it; NaN when no camera has `min_points` of `points` within `window_m`.
 
@@ -295,15 +295,22 @@ def silhouette_radius(base: np.ndarray, axis_dir: np.ndarray, points: np.ndarray
     [-r, r] and their interquartile range is r. Depth errors run along the line of sight and
     barely move that offset, where they pull a circle fitted to the visible half towards the
     camera (the cordon's fitted radius runs about 6 mm low at `small`). The median over the
-    cameras is returned.
+    cameras is returned. `tree`: a `cKDTree` of `points`, for many bases.
+
+    `vinedata.clouds.pole.silhouette_centre` reads a post's radius the same way from the
+    1st-99th percentile width; near a cane's base that width takes in the cane's own points
+    and the next cane's (offset error 0.8 mm median but 7.1 mm p90 against 1.4 / 5.0 with the
+    interquartile range, spur cuts 1.29 against 1.25 cm on the 12 scans of docs/canes.md).
     """
     base = np.asarray(base, np.float64)
     d = np.asarray(axis_dir, np.float64)
     d = d / max(np.linalg.norm(d), 1e-12)
-    near = np.linalg.norm(points - base, axis=1) <= window_m
+    near = (np.asarray(tree.query_ball_point(base, window_m), np.int64) if tree is not None
+            else np.flatnonzero(np.linalg.norm(points - base, axis=1) <= window_m))
+    cams = camera[near]
     est = []
-    for k in np.unique(camera[near]):
-        q = points[near & (camera == k)]
+    for k in np.unique(cams):
+        q = points[near[cams == k]]
         if len(q) < min_points or not np.isfinite(centres[k]).all():
             continue
         lat = np.cross(d, base - centres[k])
@@ -313,6 +320,14 @@ def silhouette_radius(base: np.ndarray, axis_dir: np.ndarray, points: np.ndarray
         lo, hi = np.percentile((q - base) @ (lat / n), [25, 75])
         est.append(hi - lo)
     return float(np.median(est)) if est else float("nan")
+
+
+def model_inputs(cloud) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """What `CaneModel.run` takes from a scan's fused cloud (`vinedata.clouds.file.ScanCloud`):
+    its cane and cordon points (the skeleton's input), their classes, and their `views`."""
+    keep = np.isin(cloud.classes, (F.CANE, F.CORDON))
+    return (np.asarray(cloud.points[keep], np.float64), cloud.classes[keep],
+            point_views(cloud.provenance[keep], cloud.poses))
 
 
 def _axis_direction(axis_pts: np.ndarray, at: np.ndarray, window_m: float = 0.1) -> np.ndarray:
@@ -446,7 +461,9 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str, views=None
     if views is not None and points is not None and classes is not None and axis is not None:
         on = np.asarray(classes) == F.CORDON
         cam, centres = views
-        sil = (np.asarray(points, np.float64)[on], np.asarray(cam)[on], centres)
+        sil_pts = np.asarray(points, np.float64)[on]
+        sil = dict(points=sil_pts, camera=np.asarray(cam)[on], centres=centres,
+                   tree=cKDTree(sil_pts) if len(sil_pts) else None)
     canes: list[Cane] = []
     new_id: dict[int, int] = {}
     dropped = thick = 0
@@ -510,7 +527,7 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str, views=None
         elif attached:
             offset = surface_offset(poly[0], cordon_pts, cordon_r)
             if sil is not None:
-                r = silhouette_radius(poly[0], _axis_direction(axis_pts, poly[0]), *sil)
+                r = silhouette_radius(poly[0], _axis_direction(axis_pts, poly[0]), **sil)
                 offset = r if np.isfinite(r) else offset
         canes.append(Cane(id=len(canes), parent=pid, attached=attached, source_vine=source,
                           polyline=poly, radius=rad, edges=edges, internode_m=p.internode_m,

@@ -35,7 +35,7 @@ from skeleton.evaluate.samples import observed_edges
 from skeleton.model import Skeleton
 
 __all__ = ["true_canes", "match_canes", "CaneMetrics", "cane_metrics", "summarize_cane_metrics",
-           "score_canes"]
+           "score_canes", "rule_metrics"]
 
 
 def true_canes(truth: dict[str, np.ndarray], internode_m: float, points: np.ndarray | None = None,
@@ -162,8 +162,9 @@ def cane_metrics(pred: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray,
     attr = np.mean([P[p].source_vine == T[t].source_vine for p, t, _ in pairs])
     len_err = [abs(P[p].length_m - seen_len[t]) / max(seen_len[t], 1e-9) for p, t, _ in pairs]
     len_full = [abs(P[p].length_m - T[t].length_m) / T[t].length_m for p, t, _ in pairs]
-    rooted = [(p, t) for p, t, _ in pairs if P[p].attached and P[p].parent is None]
-    len_att = [e for e, (p, _, _) in zip(len_err, pairs) if P[p].attached and P[p].parent is None]
+    rooted = [i for i, (p, _, _) in enumerate(pairs) if P[p].attached and P[p].parent is None]
+    len_att = [len_err[i] for i in rooted]
+    rooted = [pairs[i][:2] for i in rooted]
     base_err = [float(np.linalg.norm(P[p].base - T[t].base)) * 1e3 for p, t in rooted]
     off_err = [abs(P[p].base_offset_m - T[t].base_offset_m) * 1e3 for p, t in rooted]
     d_err = [abs(P[p].mean_diameter_m - T[t].mean_diameter_m) * 1e3 for p, t, _ in pairs]
@@ -242,5 +243,14 @@ def score_canes(skel: Skeleton, points: np.ndarray, classes: np.ndarray | None,
                     pruning_weight_kg)
     seconds = time.perf_counter() - t0
     tc, seen = true_canes(truth, model.internode_m, points)
-    tc = (truth_rule or rule).apply(tc, pruning_weight_kg)
-    return {**cane_metrics(vc, tc, seen).as_dict(), "seconds": seconds}, vc
+    return {**rule_metrics(vc, tc, seen, rule, pruning_weight_kg, truth_rule),
+            "seconds": seconds}, vc
+
+
+def rule_metrics(vc: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray, rule,
+                 pruning_weight_kg: float | None = None, truth_rule=None) -> dict:
+    """`cane_metrics` of a cane model under `rule` against the true canes under the same rule
+    (or `truth_rule`): one model scored under several rules without tracing it again."""
+    return cane_metrics(rule.apply(vc, pruning_weight_kg),
+                        (truth_rule or rule).apply(truth_canes, pruning_weight_kg),
+                        seen_len).as_dict()

@@ -113,17 +113,11 @@ def scan_job(job):
         sk = load_batch_skeleton(skeletons, sid, method)
         pts = cls = views = None
         if clouds is not None:
-            import numpy as np
-
-            from vinedata import format as F
             from vinedata.clouds.file import load_scan_cloud
 
-            from skeleton.canes.decompose import point_views
+            from skeleton.canes.decompose import model_inputs
 
-            cloud = load_scan_cloud(clouds, sid)
-            keep = np.isin(cloud.classes, (F.CANE, F.CORDON))
-            pts, cls = np.asarray(cloud.points[keep], np.float64), cloud.classes[keep]
-            views = point_views(cloud.provenance[keep], cloud.poses)
+            pts, cls, views = model_inputs(load_scan_cloud(clouds, sid))
         t0 = time.perf_counter()
         vc = CaneModel(**model_params).run(sk, pts, cls, scan_id=sid, views=views)
         vc = make_rule(rule_name, **rule_params).apply(vc, pw)

@@ -191,15 +191,16 @@ def evaluate_scan(job: ScanJob) -> tuple[list[dict], list[dict], list[str]]:
     from vinedata.clouds.file import load_scan_cloud
     from vinedata.store import VineFile
 
+    from skeleton.canes.decompose import model_inputs
+
     sid = job.scan_id
     rows, images, overlays = [], [], []
     with VineFile(job.dataset, kind="dataset") as ds:
         scan = ds.scan(sid)
         cloud = load_scan_cloud(job.clouds, sid)
         points = _skeleton_input(cloud)
-        point_classes = cloud.classes[np.isin(cloud.classes, (F.CANE, F.CORDON))] \
-            if job.canes else None
-        point_cams = _cane_views(cloud) if job.canes else None
+        # the cane model's classes and cameras of the same points
+        _, point_classes, point_cams = model_inputs(cloud) if job.canes else (None, None, None)
         views = list(scan_views(scan, poses=_poses(scan, cloud, job.poses), masks_path=job.masks,
                                 mask_classes=job.mask_classes,
                                 with_images=job.overlay_dir is not None))
@@ -241,14 +242,6 @@ def evaluate_scan(job: ScanJob) -> tuple[list[dict], list[dict], list[str]]:
 CANE_KEYS = ("f1", "precision", "recall", "attribution_accuracy", "median_length_error",
              "median_diameter_error_mm", "median_cut_error_m", "cut_recall", "n_pred", "n_true",
              "n_matched", "seconds")
-
-
-def _cane_views(cloud):
-    """The camera of each skeleton-input point and the camera centres, for the cane model."""
-    from skeleton.canes.decompose import point_views
-
-    keep = np.isin(cloud.classes, (F.CANE, F.CORDON))
-    return point_views(cloud.provenance[keep], cloud.poses)
 
 
 def _cane_columns(skel: Skeleton, points, classes, truth_arrays, views=None) -> dict:
