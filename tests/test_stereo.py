@@ -172,3 +172,39 @@ def test_upsampled_disparity_is_the_block_mean_of_valid_values_on_the_original_g
     d = stereo.upsampled_disparity(np.zeros((1, 2), np.uint8), np.zeros((1, 2), np.uint8),
                                    FX, B, SGBMParams(), 2)
     np.testing.assert_allclose(d, [[(1 + 3 + 5 + 7) / 4 / 2, 8.0 / 2]])
+
+
+def test_matcher_runs_on_the_luma_of_colour_pairs_when_asked():
+    import cv2
+
+    left, right, u0 = _bar_pair(3, seed=5)
+    # colour the pair: the same luma texture under a tint the grey matcher must not see
+    tint = np.array([1.0, 0.7, 0.4])
+    left = np.clip(left * tint, 0, 255).astype(np.uint8)
+    right = np.clip(right * tint, 0, 255).astype(np.uint8)
+    p = SGBMParams(min_depth_m=0.5, max_depth_m=3.0, grey=True)
+    assert not SGBMParams().grey  # the default matches the colour channels
+    grey = [cv2.cvtColor(x, cv2.COLOR_RGB2GRAY) for x in (left, right)]
+    d = sgbm_disparity(left, right, FX, B, p)
+    np.testing.assert_array_equal(d, sgbm_disparity(*grey, FX, B, p))
+    colour = sgbm_disparity(left, right, FX, B, SGBMParams(min_depth_m=0.5, max_depth_m=3.0))
+    assert not np.array_equal(np.isnan(d), np.isnan(colour)) or not np.allclose(
+        d, colour, equal_nan=True)  # the three channels were matched: another map
+    # on luma the 3 px bar still keeps its own disparity (40 px) where it is matched
+    err = np.abs(d[10:-10, u0:u0 + 3] - 40.0)
+    assert np.mean(np.nan_to_num(err, nan=99.0) <= 1.0) > 0.8
+
+
+def test_opencv_threads_sets_the_count_inside_and_restores_it():
+    import cv2
+
+    from vinedata.clouds.stereo import opencv_threads
+
+    before = cv2.getNumThreads()
+    with opencv_threads(1):
+        assert cv2.getNumThreads() == 1
+    assert cv2.getNumThreads() == before
+    with pytest.raises(RuntimeError):
+        with opencv_threads(1):
+            raise RuntimeError("inside")
+    assert cv2.getNumThreads() == before

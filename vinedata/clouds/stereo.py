@@ -10,6 +10,7 @@ point at column u in the left image sits at column u - d in the right one.
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -38,6 +39,10 @@ class SGBMParams:
     disp12_max_diff: int = 1  # left-right consistency check tolerance (px)
     pre_filter_cap: int = 63
     mode: str = "sgbm_3way"  # "sgbm", "hh" (full 8-path, slower) or "sgbm_3way"
+    grey: bool = False  # match the pair's luma (cv2 RGB2GRAY) instead of its three colour
+    # channels: a fifth less time, the same cane-pixel errors on 28 `small` images, GT F1 of
+    # the realistic path unchanged but 0.008 lower with true labels (docs/clouds.md,
+    # docs/realistic.md): an option, not the default
     upsample: int = 2  # images narrower than `upsample_below_px` are matched at this many
     upsample_below_px: int = 1000  # times their size (bilinear), the disparity brought back
     # as the mean of each block's valid values: at `small` (612 px, canes 2-4 px wide) the
@@ -51,6 +56,19 @@ class SGBMParams:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+@contextmanager
+def opencv_threads(n: int):
+    """OpenCV's thread count set to `n` inside the block, restored after it (process-wide)."""
+    import cv2
+
+    old = cv2.getNumThreads()
+    cv2.setNumThreads(n)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(old)
 
 
 def disparity_range(fx: float, baseline_m: float, p: SGBMParams) -> tuple[int, int]:
@@ -80,6 +98,9 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: f
                         f">= 0, got {p.upsample} and {p.upsample_below_px}")
     d_min, n_disp = disparity_range(fx, baseline_m, p)
     _check_width(left.shape[1], d_min, n_disp, p)
+    if p.grey and left.ndim == 3 and left.shape[2] == 3:
+        left = cv2.cvtColor(np.ascontiguousarray(left, np.uint8), cv2.COLOR_RGB2GRAY)
+        right = cv2.cvtColor(np.ascontiguousarray(right, np.uint8), cv2.COLOR_RGB2GRAY)
     up = int(p.upsample) if left.shape[1] < p.upsample_below_px else 1
     if up > 1 and n_disp * up <= p.max_disparities:
         return upsampled_disparity(left, right, fx, baseline_m, p, up)
@@ -110,12 +131,13 @@ def upsampled_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline
     big = _sgbm(cv2.resize(left, size, interpolation=cv2.INTER_LINEAR),
                 cv2.resize(right, size, interpolation=cv2.INTER_LINEAR), fx * factor,
                 baseline_m, p)
-    blocks = big.reshape(h, factor, w, factor)
-    valid = np.isfinite(blocks)
-    count = valid.sum(axis=(1, 3))
-    total = np.where(valid, blocks, 0.0).sum(axis=(1, 3), dtype=np.float64)
+    # block means by area resampling (exact for a whole factor; 5x faster than numpy's
+    # reshaped sums): the valid values' sum over the valid share of each block
+    valid = np.isfinite(big)
+    share = cv2.resize(valid.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+    mean = cv2.resize(np.where(valid, big, np.float32(0)), (w, h), interpolation=cv2.INTER_AREA)
     with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.where(count > 0, total / (count * factor), np.nan)
+        out = np.where(share > 0, mean / (share * factor), np.float32(np.nan))
     return out.astype(np.float32)
 
 

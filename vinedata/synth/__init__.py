@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import closing
 from pathlib import Path
 from typing import Any, Sequence
@@ -103,6 +104,40 @@ def instance_polygons(classes: np.ndarray, instances: np.ndarray, epsilon_px: fl
     return out
 
 
+def _render_and_match(rc, cams: dict, p: dict, rng: np.random.Generator, matcher
+                      ) -> tuple[dict[str, dict], dict[str, np.ndarray]]:
+    """Both pairs rendered at every position, and the matcher's disparity of each image pair.
+
+    As a release stores the lab's, `disparity/` holds the matcher's estimate, never the
+    truth (which is truth/depth: fx * baseline / depth). The matcher runs in two threads
+    while the next images render (OpenCV and most of the renderer's numpy work release the
+    GIL), one OpenCV thread per match: SGBM's own threads cost a sixth more CPU for the
+    same disparities (docs/synth.md, "Speed"). The results are those of matching in turn.
+    """
+    from vinedata.clouds.stereo import match_disparity, opencv_threads
+    from vinedata.synth.render import render_pair
+
+    pool = ThreadPoolExecutor(max_workers=2)
+    matches, renders = {}, {}
+    try:
+        with opencv_threads(1):
+            for pair in F.PAIRS:
+                c = cams["pairs"][pair]
+
+                def submit(k, left, right, c=c, pair=pair):
+                    matches[pair, k] = pool.submit(match_disparity, left, right, c["K"][0, 0],
+                                                   c["baseline"], matcher)
+
+                renders[pair] = render_pair(rc, c["K"], c["baseline"], c["true"], p["width"],
+                                            p["height"], rng, on_position=submit)
+            disparity = {pair: np.stack([matches[pair, k].result() for k in range(F.N_POSITIONS)])
+                         for pair in F.PAIRS}
+    finally:
+        # an interrupted scan (Ctrl-C, an error) does not wait for matches not yet begun
+        pool.shutdown(wait=True, cancel_futures=True)
+    return renders, disparity
+
+
 def generate_scan(index: int, seed: int, preset: str = "small",
                   labelled: Sequence[bool] | None = None, matcher=None, **overrides) -> F.Scan:
     """Grow, mesh, place cameras, render, match and label one synthetic scan.
@@ -112,11 +147,9 @@ def generate_scan(index: int, seed: int, preset: str = "small",
     disparity is stored (default: the defaults). The returned scan's `extra` holds the
     scene (for tests).
     """
-    from vinedata.clouds.stereo import match_disparity
-
     from vinedata.synth.cameras import rig
     from vinedata.synth.growth import build_scene, skeleton_arrays
-    from vinedata.synth.render import build_raycaster, render_pair
+    from vinedata.synth.render import build_raycaster
     from vinedata.synth.weights import measured_weight
 
     p = preset_params(preset, **overrides)
@@ -125,19 +158,15 @@ def generate_scan(index: int, seed: int, preset: str = "small",
     cams = rig(rng, p["width"], p["height"])
     rc = build_raycaster(vs, p["tube_sides"])
     flags = np.ones(2 * F.N_POSITIONS, bool) if labelled is None else np.asarray(labelled, bool)
-    cameras, images, disparity, labels, polygons = {}, {}, {}, {}, {}
+    cameras, images, labels, polygons = {}, {}, {}, {}
     t_cls, t_inst, t_depth, t_poses = {}, {}, {}, {}
+    renders, disparity = _render_and_match(rc, cams, p, rng, matcher)
     for pi, pair in enumerate(F.PAIRS):
         c = cams["pairs"][pair]
-        r = render_pair(rc, c["K"], c["baseline"], c["true"], p["width"], p["height"], rng)
+        r = renders[pair]
         cameras[pair] = F.Camera(K=c["K"], baseline_m=c["baseline"], width=p["width"],
                                  height=p["height"], poses=c["init"])
         images[pair] = {"left": r["left"], "right": r["right"]}
-        # as a release stores the lab's: the matcher's estimate, never the truth (which is
-        # truth/depth: fx * baseline / depth)
-        disparity[pair] = np.stack([match_disparity(r["left"][k], r["right"][k], c["K"][0, 0],
-                                                    c["baseline"], matcher)
-                                    for k in range(F.N_POSITIONS)])
         lab = r["classes"].copy()
         polys = []
         for k in range(F.N_POSITIONS):

@@ -195,8 +195,11 @@ def shade(rc: Raycaster, depth: np.ndarray, tri: np.ndarray, dirs: np.ndarray,
 
 def render_pair(rc: Raycaster, K: np.ndarray, baseline: float, poses: np.ndarray,
                 width: int, height: int, rng: np.random.Generator,
-                exposure: float = 1.4) -> dict[str, np.ndarray]:
-    """Render one pair at every slider position: images, depth, classes, instances."""
+                exposure: float = 1.4, on_position=None) -> dict[str, np.ndarray]:
+    """Render one pair at every slider position: images, depth, classes, instances.
+
+    `on_position(k, left, right)`, when given, is called as soon as position k's two
+    images are rendered (the caller can start matching them while the rest renders)."""
     dirs_cam = pixel_rays(K, width, height)
     rays = np.empty((len(dirs_cam), 6), np.float32)
     npos = len(poses)
@@ -234,4 +237,6 @@ def render_pair(rc: Raycaster, K: np.ndarray, baseline: float, poses: np.ndarray
         depth_r, tri_r = cast(rc, right[:3, 3], dirs, rays)
         out["right"][k] = shade(rc, depth_r, tri_r, dirs, right[:3, 3], light, axis, exposure,
                                 rng, width, height)
+        if on_position is not None:
+            on_position(k, out["left"][k], out["right"][k])
     return out
