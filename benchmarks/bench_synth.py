@@ -1,12 +1,16 @@
 """Seconds per synthetic scan, `small` and `full` presets, measured side by side.
 
     .venv/bin/python benchmarks/bench_synth.py [--small N] [--full N] [--seed S] [--grey]
+        [--serial]
 
 Prints wall and CPU seconds per scan for rendering (generate_scan, the stereo matcher
 included) and for writing one scan to HDF5, the machine's load average (the CPU is shared:
 wall time under load is not the code's cost alone), and the full/small ratios. Target:
 small <= 5 s per scan. `--grey` adds, in the same run, `small` scans matched on the luma
-instead of the three colour channels (`SGBMParams(grey=True)`, an option).
+instead of the three colour channels (`SGBMParams(grey=True)`, an option); `--serial` adds
+`small` scans with the matcher run after rendering (`generate_scan(match_threads=0)`, the
+schedule before the matcher threads; the same disparities) and prints the ratio. The
+`small` variants alternate scan by scan, so the host's load drifts into all of them alike.
 """
 
 from __future__ import annotations
@@ -20,28 +24,34 @@ import h5py
 import numpy as np
 
 
-def measure(preset: str, n: int, seed: int, matcher=None, label: str | None = None) -> dict:
-    """Render n scans of a preset; returns per-scan wall/CPU times and their breakdown."""
+def measure(preset: str, n: int, seed: int, variants: dict[str, dict] | None = None) -> list[dict]:
+    """Render n scans of a preset under each variant (generate_scan keywords), alternating
+    variant by variant for each scan; per variant the mean per-scan wall/CPU times."""
     from vinedata.store import write_root_attrs, write_scan
     from vinedata.synth import generate_scan
 
-    wall, cpu, write, write_cpu = [], [], [], []
+    variants = variants or {preset: {}}
+    times = {name: ([], [], [], []) for name in variants}
+    size = 0
     for i in range(n):
-        t0, c0 = time.perf_counter(), time.process_time()
-        scan = generate_scan(i, seed, preset, matcher=matcher)
-        wall.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-        with tempfile.TemporaryDirectory() as d:
+        for name, kw in variants.items():
+            wall, cpu, write, write_cpu = times[name]
             t0, c0 = time.perf_counter(), time.process_time()
-            with h5py.File(os.path.join(d, "x.h5"), "w") as f:
-                write_root_attrs(f, source="synthetic", params={})
-                write_scan(f, scan)
-            write.append(time.perf_counter() - t0)
-            write_cpu.append(time.process_time() - c0)
-            size = os.path.getsize(os.path.join(d, "x.h5"))
-        del scan
-    return dict(preset=label or preset, n=n, wall=float(np.mean(wall)), cpu=float(np.mean(cpu)),
-                write=float(np.mean(write)), write_cpu=float(np.mean(write_cpu)), mb=size / 1e6)
+            scan = generate_scan(i, seed, preset, **kw)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+            with tempfile.TemporaryDirectory() as d:
+                t0, c0 = time.perf_counter(), time.process_time()
+                with h5py.File(os.path.join(d, "x.h5"), "w") as f:
+                    write_root_attrs(f, source="synthetic", params={})
+                    write_scan(f, scan)
+                write.append(time.perf_counter() - t0)
+                write_cpu.append(time.process_time() - c0)
+                size = os.path.getsize(os.path.join(d, "x.h5"))
+            del scan
+    return [dict(preset=name, n=n, wall=float(np.mean(w)), cpu=float(np.mean(c)),
+                 write=float(np.mean(wr)), write_cpu=float(np.mean(wc)), mb=size / 1e6)
+            for name, (w, c, wr, wc) in times.items()]
 
 
 def main() -> None:
@@ -51,17 +61,22 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--grey", action="store_true",
                     help="also small scans matched on the luma (SGBMParams(grey=True))")
+    ap.add_argument("--serial", action="store_true",
+                    help="also small scans matched after rendering (match_threads=0)")
     args = ap.parse_args()
     from vinedata.clouds.stereo import SGBMParams
     from vinedata.synth import generate_scan
 
     generate_scan(0, args.seed, "test")  # imports and first-call set-up out of the timings
     load0 = os.getloadavg()[0]
-    rows = [measure("small", args.small, args.seed)]
+    variants = {"small": {}}
+    if args.serial:
+        variants["serial"] = {"match_threads": 0}
     if args.grey:
-        rows.append(measure("small", args.small, args.seed, SGBMParams(grey=True), "grey"))
+        variants["grey"] = {"matcher": SGBMParams(grey=True)}
+    rows = measure("small", args.small, args.seed, variants)
     if args.full:
-        rows.append(measure("full", args.full, args.seed))
+        rows += measure("full", args.full, args.seed)
     load1 = os.getloadavg()[0]
     print(f"machine: {os.cpu_count()} CPUs, load average {load0:.1f} -> {load1:.1f}")
     print(f"{'preset':<8}{'scans':>6}{'render wall s':>15}{'render CPU s':>14}{'write wall s':>14}"
@@ -77,12 +92,14 @@ def main() -> None:
     print(f"small: {total:.2f} s/scan wall, {cpu:.2f} CPU s/scan rendered and written "
           f"(target <= 5 s): wall {'met' if total <= 5 else 'not met'}, "
           f"CPU {'met' if cpu <= 5 else 'not met'}")
-    if args.grey:
-        g = rows[1]
-        print(f"small matched on the luma: {g['wall'] + g['write']:.2f} s/scan wall, "
-              f"{g['cpu'] + g['write_cpu']:.2f} CPU s/scan; luma / colour: wall "
-              f"{(g['wall'] + g['write']) / total:.2f}x, CPU "
-              f"{(g['cpu'] + g['write_cpu']) / cpu:.2f}x")
+    by = {r["preset"]: r for r in rows}
+    for name, what in (("serial", "matched after rendering (the schedule before)"),
+                       ("grey", "matched on the luma")):
+        if name in by:
+            g = by[name]
+            print(f"small {what}: {g['wall'] + g['write']:.2f} s/scan wall, "
+                  f"{g['cpu'] + g['write_cpu']:.2f} CPU s/scan; default / this: wall "
+                  f"{total / (g['wall'] + g['write']):.2f}x, CPU {cpu / (g['cpu'] + g['write_cpu']):.2f}x")
     if args.full:
         full = rows[-1]
         print(f"full/small ratio: wall {full['wall'] / small['wall']:.1f}x, "

@@ -188,6 +188,20 @@ def test_stored_disparity_is_the_matchers_estimate_not_the_truth(synth_h5):
             assert 0 < np.median(np.abs(stored[both] - true[both])) < 1.0  # close, not equal
 
 
+def test_matching_beside_the_renderer_stores_what_matching_in_turn_does():
+    """The matcher threads (the default) and the serial schedule give the same scan."""
+    from vinedata.synth import generate_scan
+
+    a = generate_scan(1, 3, "test")  # two matcher threads beside the renderer
+    b = generate_scan(1, 3, "test", match_threads=0)  # each pair matched after rendering
+    for pair in F.PAIRS:
+        np.testing.assert_array_equal(a.disparity[pair], b.disparity[pair])
+        np.testing.assert_array_equal(a.images[pair]["left"], b.images[pair]["left"])
+        np.testing.assert_array_equal(a.labels[pair], b.labels[pair])
+    assert a.attrs[F.A_PRUNING_WEIGHT] == b.attrs[F.A_PRUNING_WEIGHT]  # the same rng draws
+    assert np.isfinite(a.disparity["side"]).mean() > 0.2
+
+
 def test_true_disparity_reprojects_onto_true_surfaces(synth_h5):
     """Cane pixels' true disparity (fx*B/truth/depth), back-projected with the true cameras,
     lies on the cane."""

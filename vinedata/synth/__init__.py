@@ -104,29 +104,43 @@ def instance_polygons(classes: np.ndarray, instances: np.ndarray, epsilon_px: fl
     return out
 
 
-def _render_and_match(rc, cams: dict, p: dict, rng: np.random.Generator, matcher
-                      ) -> tuple[dict[str, dict], dict[str, np.ndarray]]:
+def _render_and_match(rc, cams: dict, p: dict, rng: np.random.Generator, matcher,
+                      threads: int = 2) -> tuple[dict[str, dict], dict[str, np.ndarray]]:
     """Both pairs rendered at every position, and the matcher's disparity of each image pair.
 
     As a release stores the lab's, `disparity/` holds the matcher's estimate, never the
-    truth (which is truth/depth: fx * baseline / depth). The matcher runs in two threads
-    while the next images render (OpenCV and most of the renderer's numpy work release the
-    GIL), one OpenCV thread per match: SGBM's own threads cost a sixth more CPU for the
-    same disparities (docs/synth.md, "Speed"). The results are those of matching in turn.
+    truth (which is truth/depth: fx * baseline / depth). With `threads` > 0 the matcher
+    runs in that many threads while the next images render (OpenCV and most of the
+    renderer's numpy work release the GIL), one OpenCV thread per match: SGBM's own threads
+    cost a sixth more CPU for the same disparities (docs/synth.md, "Speed"). `threads=0`
+    matches each pair after it is rendered, in this thread on OpenCV's threads (the
+    schedule before; benchmarks/bench_synth.py --serial). The disparities are the same.
     """
     from vinedata.clouds.stereo import match_disparity, opencv_threads
     from vinedata.synth.render import render_pair
 
-    pool = ThreadPoolExecutor(max_workers=2)
-    matches, renders = {}, {}
+    def match(c, left, right):
+        return match_disparity(left, right, c["K"][0, 0], c["baseline"], matcher)
+
+    renders = {}
+    if threads <= 0:
+        for pair in F.PAIRS:
+            c = cams["pairs"][pair]
+            renders[pair] = render_pair(rc, c["K"], c["baseline"], c["true"], p["width"],
+                                        p["height"], rng)
+        disparity = {pair: np.stack([match(cams["pairs"][pair], r["left"][k], r["right"][k])
+                                     for k in range(F.N_POSITIONS)])
+                     for pair, r in renders.items()}
+        return renders, disparity
+    pool = ThreadPoolExecutor(max_workers=threads)
+    matches = {}
     try:
         with opencv_threads(1):
             for pair in F.PAIRS:
                 c = cams["pairs"][pair]
 
                 def submit(k, left, right, c=c, pair=pair):
-                    matches[pair, k] = pool.submit(match_disparity, left, right, c["K"][0, 0],
-                                                   c["baseline"], matcher)
+                    matches[pair, k] = pool.submit(match, c, left, right)
 
                 renders[pair] = render_pair(rc, c["K"], c["baseline"], c["true"], p["width"],
                                             p["height"], rng, on_position=submit)
@@ -139,13 +153,15 @@ def _render_and_match(rc, cams: dict, p: dict, rng: np.random.Generator, matcher
 
 
 def generate_scan(index: int, seed: int, preset: str = "small",
-                  labelled: Sequence[bool] | None = None, matcher=None, **overrides) -> F.Scan:
+                  labelled: Sequence[bool] | None = None, matcher=None, match_threads: int = 2,
+                  **overrides) -> F.Scan:
     """Grow, mesh, place cameras, render, match and label one synthetic scan.
 
     `labelled`: 14 flags (side positions 0-6, then down) choosing which images carry
     labels; default all. `matcher`: the `vinedata.clouds.stereo.SGBMParams` whose
-    disparity is stored (default: the defaults). The returned scan's `extra` holds the
-    scene (for tests).
+    disparity is stored (default: the defaults); `match_threads`: the threads it runs in
+    beside the renderer (0: after rendering, the schedule before; the same disparities).
+    The returned scan's `extra` holds the scene (for tests).
     """
     from vinedata.synth.cameras import rig
     from vinedata.synth.growth import build_scene, skeleton_arrays
@@ -160,7 +176,7 @@ def generate_scan(index: int, seed: int, preset: str = "small",
     flags = np.ones(2 * F.N_POSITIONS, bool) if labelled is None else np.asarray(labelled, bool)
     cameras, images, labels, polygons = {}, {}, {}, {}
     t_cls, t_inst, t_depth, t_poses = {}, {}, {}, {}
-    renders, disparity = _render_and_match(rc, cams, p, rng, matcher)
+    renders, disparity = _render_and_match(rc, cams, p, rng, matcher, match_threads)
     for pi, pair in enumerate(F.PAIRS):
         c = cams["pairs"][pair]
         r = renders[pair]
