@@ -112,7 +112,8 @@ def _render_and_match(rc, cams: dict, p: dict, rng: np.random.Generator, matcher
     truth (which is truth/depth: fx * baseline / depth). With `threads` > 0 the matcher
     runs in that many threads while the next images render (OpenCV and most of the
     renderer's numpy work release the GIL), one OpenCV thread per match: SGBM's own threads
-    cost a sixth more CPU for the same disparities (docs/synth.md, "Speed"). `threads=0`
+    cost a sixth more CPU for the same disparities (docs/synth.md, "The matcher beside the
+    renderer"). `threads=0`
     matches each pair after it is rendered, in this thread on OpenCV's threads (the
     schedule before; benchmarks/bench_synth.py --serial). The disparities are the same.
     """
