@@ -113,9 +113,9 @@ def _render_and_match(rc, cams: dict, p: dict, rng: np.random.Generator, matcher
     runs in that many threads while the next images render (OpenCV and most of the
     renderer's numpy work release the GIL), one OpenCV thread per match: SGBM's own threads
     cost a sixth more CPU for the same disparities (docs/synth.md, "The matcher beside the
-    renderer"). `threads=0`
-    matches each pair after it is rendered, in this thread on OpenCV's threads (the
-    schedule before; benchmarks/bench_synth.py --serial). The disparities are the same.
+    renderer"). `threads=0` matches each pair after it is rendered, in this thread on
+    OpenCV's threads (the schedule before; benchmarks/bench_synth.py --serial). The
+    disparities are the same.
     """
     from vinedata.clouds.stereo import match_disparity, opencv_threads
     from vinedata.synth.render import render_pair
@@ -239,9 +239,14 @@ def labelled_plan(n_scans: int, seed: int, fraction: float) -> np.ndarray:
     return flags.reshape(n_scans, 2 * F.N_POSITIONS)
 
 
+MATCH_THREADS = 2  # matcher threads beside the renderer of `vine data synth` in one process
+POOL_MATCH_THREADS = 1  # ... and in each of its --workers processes, which fill the cores
+
+
 def _worker(args: tuple) -> F.Scan:
-    index, seed, preset, flags, overrides = args
-    scan = generate_scan(index, seed, preset, labelled=flags, **overrides)
+    index, seed, preset, flags, overrides, match_threads = args
+    scan = generate_scan(index, seed, preset, labelled=flags, match_threads=match_threads,
+                         **overrides)
     scan.extra = {}  # the scene does not need to travel back to the writer
     return scan
 
@@ -266,7 +271,8 @@ def synthesize(out: str | os.PathLike, n_scans: int, seed: int, preset: str = "s
     record = {"generator": "vinedata.synth", "generator_version": GENERATOR_VERSION,
               "n_scans": n_scans, "seed": seed, "labelled_fraction": labelled_fraction,
               **params, "matcher": SGBMParams().to_dict()}
-    jobs = [(i, seed, preset, plan[i], overrides) for i in range(n_scans)]
+    threads = MATCH_THREADS if workers == 1 else POOL_MATCH_THREADS
+    jobs = [(i, seed, preset, plan[i], overrides, threads) for i in range(n_scans)]
     with DatasetWriter(out, source="synthetic", params=record, overwrite=overwrite,
                        created_by="vine data synth") as w:
         # `with`: the bar ends before the error line, not after it at garbage collection
