@@ -101,11 +101,20 @@ def _quiet_fd(fd: int):
         os.close(null)
 
 
+# the classes of a fused cloud that are the skeleton's input (the contract between stages)
+SKELETON_CLASSES = (F.CANE, F.CORDON)
+
+
+def skeleton_input(cloud) -> np.ndarray:
+    """A fused cloud's (`vinedata.clouds.file.ScanCloud`) skeleton input, float64."""
+    return np.asarray(cloud.select(*SKELETON_CLASSES), np.float64)
+
+
 def scan_input(clouds_path: str | os.PathLike, scan_id: str) -> np.ndarray:
     """The skeleton input of a scan: its cane and cordon points from a clouds file."""
     from vinedata.clouds.file import load_scan_cloud
 
-    return load_scan_cloud(clouds_path, scan_id).select(F.CANE, F.CORDON)
+    return load_scan_cloud(clouds_path, scan_id).select(*SKELETON_CLASSES)
 
 
 def write_skeleton_group(f, scan_id: str, method: str, sk: Skeleton) -> None:

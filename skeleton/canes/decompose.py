@@ -324,9 +324,12 @@ def silhouette_radius(base: np.ndarray, axis_dir: np.ndarray, points: np.ndarray
 
 def model_inputs(cloud) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
     """What `CaneModel.run` takes from a scan's fused cloud (`vinedata.clouds.file.ScanCloud`):
-    its cane and cordon points (the skeleton's input), their classes, and their `views`."""
-    keep = np.isin(cloud.classes, (F.CANE, F.CORDON))
-    return (np.asarray(cloud.points[keep], np.float64), cloud.classes[keep],
+    its cane and cordon points (`skeleton.io.skeleton_input`, in its order), their classes,
+    and their `views`."""
+    from skeleton.io import SKELETON_CLASSES, skeleton_input
+
+    keep = cloud.mask(*SKELETON_CLASSES)
+    return (skeleton_input(cloud), cloud.classes[keep],
             point_views(cloud.provenance[keep], cloud.poses))
 
 

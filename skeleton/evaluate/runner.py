@@ -69,11 +69,6 @@ class Evaluation:
                 "images": self.images, "params": self.params, "overlays": self.overlays}
 
 
-def _skeleton_input(cloud) -> np.ndarray:
-    """A scan's skeleton input: its cane and cordon points (the contract between stages)."""
-    return np.asarray(cloud.select(F.CANE, F.CORDON), np.float64)
-
-
 def evaluate(dataset_path, clouds_path, methods: Sequence[str] = DEFAULT_METHODS,
              masks_path=None, scans: str | None = None, out_dir=None, n_overlays: int = 1,
              mask_classes: Sequence[int] = DEFAULT_MASK_CLASSES, method_params=None,
@@ -192,15 +187,16 @@ def evaluate_scan(job: ScanJob) -> tuple[list[dict], list[dict], list[str]]:
     from vinedata.store import VineFile
 
     from skeleton.canes.decompose import model_inputs
+    from skeleton.io import skeleton_input
 
     sid = job.scan_id
     rows, images, overlays = [], [], []
     with VineFile(job.dataset, kind="dataset") as ds:
         scan = ds.scan(sid)
         cloud = load_scan_cloud(job.clouds, sid)
-        points = _skeleton_input(cloud)
-        # the cane model's classes and cameras of the same points
-        _, point_classes, point_cams = model_inputs(cloud) if job.canes else (None, None, None)
+        # the skeleton's input, with the cane model's classes and cameras of the same points
+        points, point_classes, point_cams = (model_inputs(cloud) if job.canes
+                                             else (skeleton_input(cloud), None, None))
         views = list(scan_views(scan, poses=_poses(scan, cloud, job.poses), masks_path=job.masks,
                                 mask_classes=job.mask_classes,
                                 with_images=job.overlay_dir is not None))

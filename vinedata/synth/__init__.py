@@ -104,8 +104,12 @@ def instance_polygons(classes: np.ndarray, instances: np.ndarray, epsilon_px: fl
     return out
 
 
+MATCH_THREADS = 2  # matcher threads beside the renderer of `vine data synth` in one process
+POOL_MATCH_THREADS = 1  # ... and in each of its --workers processes, which fill the cores
+
+
 def _render_and_match(rc, cams: dict, p: dict, rng: np.random.Generator, matcher,
-                      threads: int = 2) -> tuple[dict[str, dict], dict[str, np.ndarray]]:
+                      threads: int) -> tuple[dict[str, dict], dict[str, np.ndarray]]:
     """Both pairs rendered at every position, and the matcher's disparity of each image pair.
 
     As a release stores the lab's, `disparity/` holds the matcher's estimate, never the
@@ -154,7 +158,8 @@ def _render_and_match(rc, cams: dict, p: dict, rng: np.random.Generator, matcher
 
 
 def generate_scan(index: int, seed: int, preset: str = "small",
-                  labelled: Sequence[bool] | None = None, matcher=None, match_threads: int = 2,
+                  labelled: Sequence[bool] | None = None, matcher=None,
+                  match_threads: int = MATCH_THREADS,
                   **overrides) -> F.Scan:
     """Grow, mesh, place cameras, render, match and label one synthetic scan.
 
@@ -237,10 +242,6 @@ def labelled_plan(n_scans: int, seed: int, fraction: float) -> np.ndarray:
     k = int(round(fraction * total))
     flags[np.random.default_rng([int(seed), 0x1ABE1]).permutation(total)[:k]] = True
     return flags.reshape(n_scans, 2 * F.N_POSITIONS)
-
-
-MATCH_THREADS = 2  # matcher threads beside the renderer of `vine data synth` in one process
-POOL_MATCH_THREADS = 1  # ... and in each of its --workers processes, which fill the cores
 
 
 def _worker(args: tuple) -> F.Scan:
