@@ -22,7 +22,10 @@ against the thickest true canes (the pruner's criterion on the truth); the Spear
 rank correlation of measured and true base diameters of the matched canes (median over
 scans: whether the diameters can rank canes at all); the median error of attached canes'
 base positions and of their surface offsets (`Cane.base_offset_m`); seconds per scan of the cane model
-on top of the skeleton.
+on top of the skeleton. A second table: junction precision / recall (3 cm) against the
+observed true skeleton's junctions, of the skeleton graph's junctions (every crossing and
+contact of canes among them) and of the cane model's branchings (`VineCanes.branchings`:
+trunk top, cane bases, lateral bases), pooled over the scans.
 
 Vigor: the five-feature model against the same five plus an attributed-cane feature
 (`skeleton.canes.vigor.pruned_cane_volume_m3`: Σ π r² L over this vine's canes beyond the
@@ -66,6 +69,8 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
     from skeleton.canes.decompose import model_inputs
     from skeleton.canes.truth import rule_metrics, score_canes, summarize_cane_metrics, true_canes
     from skeleton.canes.vigor import own_cane_volume_m3, pruned_cane_length_m, pruned_cane_volume_m3
+    from skeleton.evaluate.truth import (graph_junctions, junction_matches, true_junctions,
+                                         truth_to_skeleton)
     from skeleton.io import load_batch_skeleton
     from skeleton.vigor.features import feature_table
     from skeleton.vigor.model import evaluate_splits
@@ -82,12 +87,18 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
     model = CaneModel()
     spur, balanced, by_length = SpurRule(), BalancedRule(rank="diameter"), BalancedRule(rank="length")
     spur_rows, bal_rows, len_rows, cross_rows, aligned_rows, feat = [], [], [], [], [], {}
+    graph_counts = []
     with VineFile(dataset) as vf:
         for sid in table.scan_ids:
             truth = vf.scan(sid).truth_skeleton()
             pts, cls, views = model_inputs(load_scan_cloud(clouds, sid))
             sk = load_batch_skeleton(skels, sid, "graph")
             s, vc = score_canes(sk, pts, cls, truth, model, spur, scan_id=sid, views=views)
+            # the skeleton graph's own junctions against the same true ones
+            gj = graph_junctions(sk)
+            tj = true_junctions(truth_to_skeleton(truth), pts)
+            n_gp, n_gt = junction_matches(gj, tj)
+            graph_counts.append((n_gp, len(gj), n_gt, len(tj)))
             spur_rows.append({"scan": sid, **s})
             aligned_rows.append(aligned_cane_metrics(sk, vc, pts, truth, model.internode_m, spur))
             feat[sid] = (pruned_cane_volume_m3(vc), own_cane_volume_m3(vc),
@@ -100,7 +111,11 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
                 bal_rows.append(rule_metrics(vc, tc, seen, balanced, pw))
                 len_rows.append(rule_metrics(vc, tc, seen, by_length, pw))
                 cross_rows.append(rule_metrics(vc, tc, seen, by_length, pw, truth_rule=balanced))
+    g = np.sum(graph_counts, axis=0) if graph_counts else np.zeros(4)
     out = {"row": row, "scans": len(spur_rows),
+           "graph_junction_precision": g[0] / g[1] if g[1] else float("nan"),
+           "graph_junction_recall": g[2] / g[3] if g[3] else float("nan"),
+           "graph_junctions": int(g[1]),
            "canes": summarize_cane_metrics(spur_rows),
            "canes_aligned": summarize_cane_metrics(aligned_rows),
            "seconds_per_scan": float(np.mean([r["seconds"] for r in spur_rows])),
@@ -270,6 +285,15 @@ def main(argv=None) -> int:
     print("\n* oracle alignment, a diagnostic: the canes and the cloud moved by the rigid motion "
           "that best lays the scan's skeleton on the truth (the stored poses' calibration error; "
           "docs/evaluation.md)")
+    print("\n| row | true junctions | skeleton junctions | skeleton junction P | R | "
+          "cane-model branchings | branching P | R |")
+    print("|" + " --- |" * 8)
+    for r, v in res.items():
+        c = v["canes"]
+        print(f"| {r}{' (oracle ablation)' if r == 'oracle' else ''} | {c['n_true_junctions']} | "
+              f"{v['graph_junctions']} | {v['graph_junction_precision']:.3f} | "
+              f"{v['graph_junction_recall']:.3f} | {c['n_branchings']} | "
+              f"{c['junction_precision']:.3f} | {c['junction_recall']:.3f} |")
     if any(v.get("vigor") for v in res.values()):
         print("\n| row | vigor R² five | + attributed cane length: gain | length alone | "
               "+ true canes, all wood (oracle): gain | "

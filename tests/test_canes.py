@@ -651,3 +651,56 @@ def test_cli_keeps_existing_output_and_refuses_other_kinds(skeletons_h5, tmp_pat
     assert vine(["skeleton", "canes", str(old), str(tmp_path / "x.h5")]) != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
+
+
+def _truth_with_separate_crossing():
+    """The vine's truth with C's far half on a node of its own at the crossing: canes that
+    cross share no node (as the generator's do), so the crossing is no true junction."""
+    b, canes, (_, xi) = build_vine(gap=False)
+    b.nodes.append(b.nodes[xi].copy())
+    twin = len(b.nodes) - 1
+    b.edges = [((twin if u == xi else u), v) if c == 12 else (u, v)
+               for (u, v), c in zip(b.edges, b.cid)]
+    return b.truth(), canes
+
+
+def test_branchings_are_the_vines_junctions_not_the_crossing(vine_model, tmp_path):
+    """The skeleton has a 4-way junction where B and C cross; the model's branchings are the
+    trunk's top, the five canes' bases on the cordon and the lateral's on A, and nothing at
+    the crossing: against the truth, junction precision 1 and recall 1, where the skeleton's
+    own junctions lose precision to the crossing."""
+    from skeleton.canes.truth import branching_metrics
+    from skeleton.evaluate.truth import (graph_junctions, junction_matches, true_junctions,
+                                        truth_to_skeleton)
+
+    sk, canes, vc = vine_model
+    got = vc.branchings()
+    want = [[0.05, 0, 1.7], *(canes[k][0] for k in "ABCDEN")]
+    assert len(got) == 7
+    d = np.linalg.norm(got[:, None] - np.array(want)[None], axis=2)
+    assert d.min(axis=0).max() < 1e-6  # each expected point is one of them
+    crossing = np.array([0.55, -0.15, 2.0])
+    assert np.linalg.norm(got - crossing, axis=1).min() > 0.1
+    assert np.linalg.norm(graph_junctions(sk) - crossing, axis=1).min() < 1e-6
+    truth, _ = _truth_with_separate_crossing()
+    tj = true_junctions(truth_to_skeleton(truth), truth["nodes"])
+    assert len(tj) == 7
+    m = branching_metrics(vc, truth, truth["nodes"])
+    assert (m["junction_precision"], m["junction_recall"], m["n_branchings"]) == (1.0, 1.0, 7)
+    n_pred, n_true = junction_matches(graph_junctions(sk), tj)
+    assert n_true == 7 and n_pred == len(graph_junctions(sk)) - 1  # all but the crossing
+    # the trunk's top goes to the canes file and back
+    with h5py.File(tmp_path / "c.h5", "w") as f:
+        write_scan_canes(f, vc)
+    with h5py.File(tmp_path / "c.h5", "r") as f:
+        back = read_scan_canes(f, "v")
+    assert np.allclose(back.trunk_top, [0.05, 0, 1.7]) and len(back.branchings()) == 7
+
+
+def test_junction_matches_counts_both_ways():
+    from skeleton.evaluate.truth import junction_matches
+
+    pred = np.array([[0, 0, 0], [0.02, 0, 0], [1, 0, 0]], float)
+    true = np.array([[0, 0, 0.01], [0.5, 0, 0]], float)
+    assert junction_matches(pred, true, 0.03) == (2, 1)
+    assert junction_matches(np.zeros((0, 3)), true) == (0, 0)

@@ -3,6 +3,7 @@
     edge_classes     cane or cordon per skeleton edge (the cloud's labels, else thickness)
     split_cordon     the cordon's edges into trunk (near-vertical) and arms (along the wire)
     cordon_extent    this vine's cordon along the row: from its trunk to the vine boundary
+    trunk_top        where the trunk meets the cordon (the vine's first branching)
     branches         the cane edges as chains between junctions, tips and cordon contacts
                      (`skeleton.canes.trace`, with the tracing steps)
     base_nodes       where canes start: cane nodes on or against the cordon
@@ -38,9 +39,9 @@ from skeleton.canes.trace import (Piece, adopt_fragments, bridge_gaps, branches,
                                   duplicate_tracks, pair_junctions, split_kinks, trace_canes)
 from skeleton.model import Skeleton
 
-__all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent", "stubs",
-           "branches", "base_nodes", "cordon_axis", "base_on_axis", "trace_canes", "attribute",
-           "point_views", "silhouette_radius", "model_inputs",
+__all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent", "trunk_top",
+           "stubs", "branches", "base_nodes", "cordon_axis", "base_on_axis", "trace_canes",
+           "attribute", "point_views", "silhouette_radius", "model_inputs",
            "CONCORD_INTERNODE_M", "CONCORD_VINE_SPACING_M"]
 
 # Internode length of the default node (bud) count. The Oxford Companion to Wine (3rd ed.,
@@ -127,11 +128,8 @@ def cordon_extent(skel: Skeleton, arms: np.ndarray, trunk: np.ndarray, gap_m: fl
         raise CaneError("no cordon found (no thick, near-horizontal old wood in the skeleton)")
     pts, _ = edge_samples(skel.nodes, skel.edges[arms], step_m, midpoints=True)
     z = float(np.median(pts[:, 2]))
-    t = skel.nodes[np.unique(skel.edges[trunk])] if trunk.any() else np.zeros((0, 3))
-    # the trunk stands beside the post (the frame's x = 0): steep old wood further out is
-    # a neighbour's arm bending or a mislabelled cane
-    t = t[np.abs(t[:, 0]) <= TRUNK_WINDOW_M]
-    x0 = float(t[np.argmax(t[:, 2]), 0]) if len(t) else 0.0
+    top = trunk_top(skel, trunk)
+    x0 = float(top[0]) if top is not None else 0.0
     x = np.sort(pts[:, 0])
     half = 0.5 * vine_spacing_m
     gaps = np.nonzero(np.diff(x) >= gap_m)[0]  # a gap between x[g] and x[g + 1]
@@ -149,8 +147,20 @@ def cordon_extent(skel: Skeleton, arms: np.ndarray, trunk: np.ndarray, gap_m: fl
             return float(best)
         return float(x0 + sign * half)
 
-    trunk_x = x0 if len(t) else float("nan")
+    trunk_x = x0 if top is not None else float("nan")
     return side(-1), side(1), trunk_x, z
+
+
+def trunk_top(skel: Skeleton, trunk: np.ndarray) -> np.ndarray | None:
+    """Where this vine's trunk meets its cordon: the highest node of the trunk's edges within
+    TRUNK_WINDOW_M of the post (the trunk stands beside it, at the frame's x = 0: steep old
+    wood further out is a neighbour's arm bending or a mislabelled cane); None when no trunk
+    is seen there."""
+    if not trunk.any():
+        return None
+    t = skel.nodes[np.unique(skel.edges[trunk])]
+    t = t[np.abs(t[:, 0]) <= TRUNK_WINDOW_M]
+    return t[np.argmax(t[:, 2])].copy() if len(t) else None
 
 
 # ---- step 5: bases ------------------------------------------------------------------------
@@ -549,6 +559,7 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str, views=None
                  for c in kept]
     params = {**p.get_params(), "labels": points is not None and classes is not None}
     return VineCanes(scan_id=scan_id, canes=canes, cuts=[], cordon_extent_x=(lo, hi),
-                     cordon_z_m=z, trunk_x_m=trunk_x, params=params, dropped_short=dropped,
+                     cordon_z_m=z, trunk_x_m=trunk_x, trunk_top=trunk_top(skel, trunk),
+                     params=params, dropped_short=dropped,
                      dropped_thick=thick, dropped_duplicate=int(dup.sum()),
                      dropped_stub=int(stub.sum()))

@@ -117,4 +117,6 @@ def read_scan_canes(f, scan_id: str) -> VineCanes:
     return VineCanes(scan_id=scan_id, canes=canes, cuts=cut,
                      cordon_extent_x=tuple(cordon["extent_x"]), cordon_z_m=cordon["z_m"],
                      trunk_x_m=float("nan") if trunk is None else trunk,
+                     trunk_top=None if cordon.get("trunk_top") is None
+                     else np.asarray(cordon["trunk_top"], np.float64),
                      rule=model["rule"], params=model["params"])

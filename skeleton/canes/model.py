@@ -164,9 +164,20 @@ class VineCanes:
     dropped_thick: int = 0  # traced pieces thicker than a cane
     dropped_duplicate: int = 0  # canes that were a longer cane's wood traced twice
     dropped_stub: int = 0  # short canes from the cordon ending in a junction (way on lost)
+    trunk_top: np.ndarray | None = None  # (3,) where the trunk meets the cordon; None: not seen
 
     def own(self) -> list[Cane]:
         return [c for c in self.canes if c.source_vine == THIS_VINE]
+
+    def branchings(self) -> np.ndarray:
+        """Where the vine branches, (k, 3): the trunk's top, the base of every cane on the
+        cordon and of every lateral on its parent cane. These are the plant's junctions; a
+        skeleton's junctions also hold every place where canes cross or touch, which the
+        tracing walks straight through (`skeleton.canes.trace.pair_junctions`)."""
+        pts = [c.base for c in self.canes if c.parent is not None or c.attached]
+        if self.trunk_top is not None:
+            pts.append(np.asarray(self.trunk_top, np.float64))
+        return np.array(pts, np.float64).reshape(-1, 3)
 
     def summary(self) -> dict:
         own = self.own()
@@ -187,7 +198,8 @@ class VineCanes:
                 "cordon": {"extent_x": [round(v, 4) for v in self.cordon_extent_x],
                            "z_m": round(self.cordon_z_m, 4),
                            "trunk_x_m": None if not np.isfinite(self.trunk_x_m)
-                           else round(self.trunk_x_m, 4)},
+                           else round(self.trunk_x_m, 4),
+                           "trunk_top": None if self.trunk_top is None else _r(self.trunk_top)},
                 "rule": self.rule, "params": self.params,
                 "canes": [c.as_dict() for c in self.canes],
                 "cuts": [c.as_dict() for c in self.cuts],

@@ -15,7 +15,12 @@ and a cane tube whose `cane_id` an earlier tube already has is a lateral of that
   matched canes found attached to the cordon (the ones a rule cuts);
 - diameter error: |d_pred - d_true| of the mean and of the base diameter (mm);
 - cut-point error: the same rule applied to the true canes; distance between the cut on a
-  matched predicted cane and the cut on its true cane, where both have one.
+  matched predicted cane and the cut on its true cane, where both have one;
+- junction precision / recall of the model's branchings (`VineCanes.branchings`: the
+  trunk's top, cane bases on the cordon, lateral bases) against the observed true
+  skeleton's junctions, within 3 cm as `skeleton.evaluate.truth` scores a skeleton's
+  junctions; pooled over scans from the counts `junction_*_matched`, `n_branchings`,
+  `n_true_junctions`.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from skeleton.evaluate.samples import observed_edges
 from skeleton.model import Skeleton
 
 __all__ = ["true_canes", "match_canes", "CaneMetrics", "cane_metrics", "summarize_cane_metrics",
-           "score_canes", "rule_metrics"]
+           "score_canes", "rule_metrics", "branching_metrics"]
 
 
 def true_canes(truth: dict[str, np.ndarray], internode_m: float, points: np.ndarray | None = None,
@@ -210,7 +215,15 @@ def summarize_cane_metrics(rows: list[dict]) -> dict:
         v = np.array([x[k] for x in rows], float)
         return float(np.nanmedian(v)) if np.isfinite(v).any() else float("nan")
 
-    return {"scans": len(rows), "n_pred": n_p, "n_true": n_t, "n_matched": n_m,
+    junctions = {}
+    if all("n_branchings" in x for x in rows):
+        nb, ntj = sum(x["n_branchings"] for x in rows), sum(x["n_true_junctions"] for x in rows)
+        junctions = {"n_branchings": nb, "n_true_junctions": ntj,
+                     "junction_precision": sum(x["junction_pred_matched"] for x in rows) / nb
+                     if nb else float("nan"),
+                     "junction_recall": sum(x["junction_true_matched"] for x in rows) / ntj
+                     if ntj else float("nan")}
+    return {"scans": len(rows), "n_pred": n_p, "n_true": n_t, "n_matched": n_m, **junctions,
             "precision": p, "recall": r, "f1": 2 * p * r / (p + r) if n_m else 0.0,
             "attribution_accuracy": float(np.nansum([x["attribution_accuracy"] * x["n_matched"]
                                                      for x in rows]) / max(n_m, 1)),
@@ -244,7 +257,22 @@ def score_canes(skel: Skeleton, points: np.ndarray, classes: np.ndarray | None,
     seconds = time.perf_counter() - t0
     tc, seen = true_canes(truth, model.internode_m, points)
     return {**rule_metrics(vc, tc, seen, rule, pruning_weight_kg, truth_rule),
-            "seconds": seconds}, vc
+            **branching_metrics(vc, truth, points), "seconds": seconds}, vc
+
+
+def branching_metrics(vc: VineCanes, truth: dict[str, np.ndarray], points: np.ndarray,
+                      tol_m: float = 0.03) -> dict:
+    """Junction precision and recall of a cane model's branchings against the true skeleton
+    junctions the cloud shows, with the counts they come from."""
+    from skeleton.evaluate.truth import junction_matches, true_junctions, truth_to_skeleton
+
+    pred = vc.branchings()
+    tj = true_junctions(truth_to_skeleton(truth), points)
+    n_p, n_t = junction_matches(pred, tj, tol_m)
+    return {"n_branchings": len(pred), "n_true_junctions": len(tj),
+            "junction_pred_matched": n_p, "junction_true_matched": n_t,
+            "junction_precision": n_p / len(pred) if len(pred) else float("nan"),
+            "junction_recall": n_t / len(tj) if len(tj) else float("nan")}
 
 
 def rule_metrics(vc: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray, rule,

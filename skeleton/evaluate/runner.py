@@ -237,7 +237,7 @@ def evaluate_scan(job: ScanJob) -> tuple[list[dict], list[dict], list[str]]:
 
 CANE_KEYS = ("f1", "precision", "recall", "attribution_accuracy", "median_length_error",
              "median_diameter_error_mm", "median_cut_error_m", "cut_recall", "n_pred", "n_true",
-             "n_matched", "seconds")
+             "n_matched", "junction_precision", "junction_recall", "seconds")
 
 
 def _cane_columns(skel: Skeleton, points, classes, truth_arrays, views=None) -> dict:
@@ -294,7 +294,7 @@ _MEAN_KEYS = ("iou", "mean_image_iou", "clusters", "true_clusters", "precision",
               "registration_offset_mm", "median_radius_mm", "segments",
               "seconds", "cane_f1", "cane_precision", "cane_recall", "cane_attribution_accuracy",
               "cane_median_length_error", "cane_median_diameter_error_mm", "cane_median_cut_error_m",
-              "cane_cut_recall", "cane_seconds")
+              "cane_cut_recall", "cane_junction_precision", "cane_junction_recall", "cane_seconds")
 
 
 def summarize(rows: list[dict], methods: Sequence[str]) -> dict[str, dict]:
@@ -320,7 +320,9 @@ _TABLE_COLUMNS = (("iou", "IoU", "{:.3f}"), ("clusters", "clusters", "{:.1f}"),
                   ("radius_bias_cordon_mm", "cordon r bias mm", "{:+.1f}"),
                   ("cane_f1", "cane F1", "{:.3f}"), ("cane_attribution_accuracy", "attrib.", "{:.3f}"),
                   ("cane_median_length_error", "len err", "{:.1%}"),
-                  ("cane_median_cut_error_m", "cut err m", "{:.3f}"), ("seconds", "s", "{:.2f}"))
+                  ("cane_median_cut_error_m", "cut err m", "{:.3f}"),
+                  ("cane_junction_recall", "branch. R", "{:.2f}"),
+                  ("cane_junction_precision", "branch. P", "{:.2f}"), ("seconds", "s", "{:.2f}"))
 
 
 def _fmt(fmt: str, v) -> str:

@@ -37,9 +37,10 @@ from scipy.spatial import cKDTree
 from skeleton.evaluate.samples import compare, f1_score, match_samples, observed, sample_skeleton
 from skeleton.model import Skeleton
 
-__all__ = ["truth_to_skeleton", "precision_recall", "radius_relative_curve",
-           "junction_recall", "junction_precision", "radius_bias_by_class", "rigid_offset",
-           "apply_rigid", "GTMetrics", "ground_truth_metrics"]
+__all__ = ["truth_to_skeleton", "precision_recall", "radius_relative_curve", "graph_junctions",
+           "true_junctions", "junction_matches", "junction_recall", "junction_precision",
+           "radius_bias_by_class", "rigid_offset", "apply_rigid", "GTMetrics",
+           "ground_truth_metrics"]
 
 
 def truth_to_skeleton(truth: dict[str, np.ndarray]) -> Skeleton:
@@ -66,22 +67,42 @@ def radius_relative_curve(pred_pts, truth_pts, truth_r, recall_mask=None,
     return thresholds, f1, auc
 
 
-def _junctions(skel: Skeleton) -> np.ndarray:
+def true_junctions(truth: Skeleton, points: np.ndarray, margin_m: float = 0.01) -> np.ndarray:
+    """The junctions (degree >= 3 nodes) of the part of a true skeleton the cloud shows
+    (`observed`), as `ground_truth_metrics` scores them."""
+    return graph_junctions(observed(truth, points, margin_m))
+
+
+def graph_junctions(skel: Skeleton) -> np.ndarray:
+    """The nodes of degree >= 3 of a skeleton graph (k, 3)."""
     if len(skel.edges) == 0:
         return np.zeros((0, 3))
     deg = np.bincount(skel.edges.reshape(-1), minlength=len(skel.nodes))
     return skel.nodes[deg >= 3]
 
 
+def junction_matches(pred_pts: np.ndarray, true_pts: np.ndarray, tol_m: float = 0.03
+                     ) -> tuple[int, int]:
+    """(predicted junctions with a true one within tol_m, true junctions with a predicted one
+    within tol_m): the counts behind junction precision and recall, for points (k, 3)."""
+    pred_pts = np.asarray(pred_pts, np.float64).reshape(-1, 3)
+    true_pts = np.asarray(true_pts, np.float64).reshape(-1, 3)
+    if len(pred_pts) == 0 or len(true_pts) == 0:
+        return 0, 0
+    dp, _ = cKDTree(true_pts).query(pred_pts, k=1)
+    dt, _ = cKDTree(pred_pts).query(true_pts, k=1)
+    return int(np.sum(dp <= tol_m)), int(np.sum(dt <= tol_m))
+
+
 def junction_recall(pred: Skeleton, truth: Skeleton, tol_m: float = 0.03,
                     truth_mask_fn=None) -> tuple[float, int]:
     """Fraction of (observable) true junctions with a predicted junction within tol_m."""
-    tj = _junctions(truth)
+    tj = graph_junctions(truth)
     if truth_mask_fn is not None and len(tj):
         tj = tj[truth_mask_fn(tj)]
     if len(tj) == 0:
         return float("nan"), 0
-    pj = _junctions(pred)
+    pj = graph_junctions(pred)
     if len(pj) == 0:
         return 0.0, len(tj)
     d, _ = cKDTree(pj).query(tj, k=1)
@@ -90,7 +111,7 @@ def junction_recall(pred: Skeleton, truth: Skeleton, tol_m: float = 0.03,
 
 def junction_precision(pred: Skeleton, truth: Skeleton, tol_m: float = 0.03) -> float:
     """Fraction of predicted junctions with a true junction within tol_m (spurious forks)."""
-    pj, tj = _junctions(pred), _junctions(truth)
+    pj, tj = graph_junctions(pred), graph_junctions(truth)
     if len(pj) == 0:
         return float("nan")
     if len(tj) == 0:
