@@ -1,13 +1,15 @@
 """Seconds per synthetic scan, `small` and `full` presets, measured side by side.
 
     .venv/bin/python benchmarks/bench_synth.py [--small N] [--full N] [--seed S] [--grey]
-        [--serial]
+        [--serial] [--both-ways]
 
 Prints wall and CPU seconds per scan for rendering (generate_scan, the stereo matcher
 included) and for writing one scan to HDF5, the machine's load average (the CPU is shared:
 wall time under load is not the code's cost alone), and the full/small ratios. Target:
 small <= 5 s per scan. `--grey` adds, in the same run, `small` scans matched on the luma
-instead of the three colour channels (`SGBMParams(grey=True)`, an option); `--serial` adds
+instead of the three colour channels (`SGBMParams(grey=True)`, an option); `--both-ways` adds
+`small` scans matched as generator version 4 did (the pair enlarged both ways, 5 x 5 window,
+P1 8 / P2 32); `--serial` adds
 `small` scans with the matcher run after rendering (`generate_scan(match_threads=0)`, the
 schedule before the matcher threads; the same disparities) and prints the ratio. The
 `small` variants alternate scan by scan, so the host's load drifts into all of them alike.
@@ -54,6 +56,13 @@ def measure(preset: str, n: int, seed: int, variants: dict[str, dict] | None = N
             for name, (w, c, wr, wc) in times.items()]
 
 
+def _both_ways():
+    from vinedata.clouds.stereo import SGBMParams
+
+    return SGBMParams(upsample_rows=2, upsampled_block_size=5, upsampled_p1_per_px=8,
+                      upsampled_p2_per_px=32)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--small", type=int, default=3, help="scans of preset small")
@@ -63,10 +72,14 @@ def main() -> None:
                     help="also small scans matched on the luma (SGBMParams(grey=True))")
     ap.add_argument("--serial", action="store_true",
                     help="also small scans matched after rendering (match_threads=0)")
+    ap.add_argument("--both-ways", action="store_true",
+                    help="also small scans matched on the pair enlarged both ways, 5 x 5 window, "
+                         "P1 8 / P2 32 (the matcher of generator version 4)")
     args = ap.parse_args()
     from vinedata.clouds.stereo import SGBMParams
     from vinedata.synth import generate_scan
 
+    BOTH_WAYS = _both_ways()
     generate_scan(0, args.seed, "test")  # imports and first-call set-up out of the timings
     load0 = os.getloadavg()[0]
     variants = {"small": {}}
@@ -74,6 +87,8 @@ def main() -> None:
         variants["serial"] = {"match_threads": 0}
     if args.grey:
         variants["grey"] = {"matcher": SGBMParams(grey=True)}
+    if args.both_ways:
+        variants["both"] = {"matcher": BOTH_WAYS}
     rows = measure("small", args.small, args.seed, variants)
     if args.full:
         rows += measure("full", args.full, args.seed)
@@ -94,7 +109,8 @@ def main() -> None:
           f"CPU {'met' if cpu <= 5 else 'not met'}")
     by = {r["preset"]: r for r in rows}
     for name, what in (("serial", "matched after rendering (the schedule before)"),
-                       ("grey", "matched on the luma")):
+                       ("grey", "matched on the luma"),
+                       ("both", "matched on the pair enlarged both ways (generator v4)")):
         if name in by:
             g = by[name]
             print(f"small {what}: {g['wall'] + g['write']:.2f} s/scan wall, "

@@ -159,7 +159,7 @@ def test_matching_enlarged_images_keeps_a_three_pixel_cane_off_the_background(se
         within[up] = float(np.mean(np.nan_to_num(err, nan=99.0) <= 1.0))
     assert within[1] < 0.3 and within[2] > 0.8
     assert SGBMParams().upsample == 2  # the default
-    with pytest.raises(VineError, match="upsample must be a whole factor"):
+    with pytest.raises(VineError, match="must be whole factors"):
         sgbm_disparity(left, right, FX, B, SGBMParams(upsample=1.5))
 
 
@@ -168,10 +168,47 @@ def test_upsampled_disparity_is_the_block_mean_of_valid_values_on_the_original_g
     from vinedata.clouds import stereo
 
     big = np.array([[1.0, 3.0, np.nan, np.nan], [5.0, 7.0, np.nan, 8.0]], np.float32)
-    monkeypatch.setattr(stereo, "_sgbm", lambda *a, **k: big)  # the enlarged map, 2 x 4
+    seen = {}
+
+    def fake(left, right, fx, baseline_m, p):
+        seen.update(shape=left.shape, fx=fx, block=p.block_size, p=(p.p1_per_px, p.p2_per_px))
+        return big if left.shape[0] == 2 else big[1:]
+
+    monkeypatch.setattr(stereo, "_sgbm", fake)  # the enlarged map, 2 x 4 (or its 2nd row)
+    d = stereo.upsampled_disparity(np.zeros((1, 2), np.uint8), np.zeros((1, 2), np.uint8),
+                                   FX, B, SGBMParams(), 2, rows=2)
+    np.testing.assert_allclose(d, [[(1 + 3 + 5 + 7) / 4 / 2, 8.0 / 2]])
+    assert seen == {"shape": (2, 4), "fx": 2 * FX, "block": 3, "p": (4, 16)}
+    # the columns alone (the default): each pixel the mean of its two enlarged columns
     d = stereo.upsampled_disparity(np.zeros((1, 2), np.uint8), np.zeros((1, 2), np.uint8),
                                    FX, B, SGBMParams(), 2)
-    np.testing.assert_allclose(d, [[(1 + 3 + 5 + 7) / 4 / 2, 8.0 / 2]])
+    np.testing.assert_allclose(d, [[(5 + 7) / 2 / 2, 8.0 / 2]])
+    assert seen["shape"] == (1, 4) and seen["block"] == 3
+
+
+def test_the_default_matcher_enlarges_the_columns_alone_with_a_three_pixel_window(monkeypatch):
+    from vinedata.clouds import stereo
+
+    shapes = []
+    real = stereo._sgbm
+
+    def spy(left, right, fx, baseline_m, p):
+        shapes.append((left.shape[:2], p.block_size))
+        return real(left, right, fx, baseline_m, p)
+
+    monkeypatch.setattr(stereo, "_sgbm", spy)
+    left, right, _ = _bar_pair(3, seed=1)
+    p = SGBMParams(min_depth_m=0.5, max_depth_m=3.0)
+    d = sgbm_disparity(left, right, FX, B, p)
+    h, w = left.shape[:2]
+    assert d.shape == (h, w) and shapes == [((h, 2 * w), 3)]
+    sgbm_disparity(left, right, FX, B, SGBMParams(min_depth_m=0.5, max_depth_m=3.0,
+                                                  upsample_rows=2, upsampled_block_size=5))
+    assert shapes[-1] == ((2 * h, 2 * w), 5)
+    for bad in (dict(upsample_rows=0), dict(upsampled_block_size=4),
+                dict(upsampled_p1_per_px=16, upsampled_p2_per_px=16)):
+        with pytest.raises(VineError, match="upsample"):
+            sgbm_disparity(left, right, FX, B, SGBMParams(**bad))
 
 
 def test_matcher_runs_on_the_luma_of_colour_pairs_when_asked():

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -44,11 +44,19 @@ class SGBMParams:
     # the realistic path unchanged but 0.008 lower with true labels (docs/clouds.md,
     # docs/realistic.md): an option, not the default
     upsample: int = 2  # images narrower than `upsample_below_px` are matched at this many
-    upsample_below_px: int = 1000  # times their size (bilinear), the disparity brought back
+    upsample_below_px: int = 1000  # times their width (bilinear), the disparity brought back
     # as the mean of each block's valid values: at `small` (612 px, canes 2-4 px wide) the
     # cane pixels' errors over 1 px fell from 13.2 % to 9.0 % and the realistic path's GT F1
     # rose from 0.796 to 0.850 (docs/clouds.md); 1 turns it off. At `full` canes are wide
     # enough and the search already long (2448 px: not upsampled)
+    upsample_rows: int = 1  # ... and this many times their height: disparity is a shift
+    # along the rows, so enlarging the columns alone gives the same half-pixel steps at half
+    # the cost (2, the images enlarged both ways, was the default until 2026-12-23)
+    upsampled_block_size: int = 3  # the matching window on the enlarged pair (3 x 3 there
+    upsampled_p1_per_px: int = 4  # is 1.5 x 3 of the original pixels), and its smoothness
+    upsampled_p2_per_px: int = 16  # penalties: on 12 `small` scans the realistic path's GT F1
+    # is 0.830 and 0.826 (seeds 4242, 5151) against 0.827 and 0.819 for 5 x 5, P1 8, P2 32 on
+    # the pair enlarged both ways, with half the matcher's time (docs/clouds.md)
     max_disparities: int = 576  # a wider search runs on images halved until it fits: SGBM's
     # time grows as H*W*numDisparities. A full 2448x2048 image needs 576 levels (~20 s on 2
     # cores); halving it (320) took a third of the time but doubled the cane pixels' depth
@@ -93,9 +101,17 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: f
         raise VineError(f"stereo pair shapes differ or are not images: {left.shape} vs {right.shape}")
     if p.mode not in ("sgbm", "hh", "sgbm_3way"):
         raise VineError(f"unknown SGBM mode {p.mode!r}; choose from hh, sgbm, sgbm_3way")
-    if int(p.upsample) != p.upsample or p.upsample < 1 or p.upsample_below_px < 0:
-        raise VineError(f"SGBM upsample must be a whole factor >= 1 and upsample_below_px "
-                        f">= 0, got {p.upsample} and {p.upsample_below_px}")
+    if (int(p.upsample) != p.upsample or p.upsample < 1 or int(p.upsample_rows) != p.upsample_rows
+            or p.upsample_rows < 1 or p.upsample_below_px < 0):
+        raise VineError(f"SGBM upsample and upsample_rows must be whole factors >= 1 and "
+                        f"upsample_below_px >= 0, got {p.upsample}, {p.upsample_rows} and "
+                        f"{p.upsample_below_px}")
+    if p.upsampled_block_size < 1 or p.upsampled_block_size % 2 == 0:
+        raise VineError(f"SGBM upsampled_block_size must be odd and >= 1, got "
+                        f"{p.upsampled_block_size}")
+    if not 0 <= p.upsampled_p1_per_px < p.upsampled_p2_per_px:
+        raise VineError(f"SGBM upsampled penalties must satisfy 0 <= P1 < P2, got "
+                        f"{p.upsampled_p1_per_px} and {p.upsampled_p2_per_px}")
     d_min, n_disp = disparity_range(fx, baseline_m, p)
     _check_width(left.shape[1], d_min, n_disp, p)
     if p.grey and left.ndim == 3 and left.shape[2] == 3:
@@ -103,7 +119,7 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: f
         right = cv2.cvtColor(np.ascontiguousarray(right, np.uint8), cv2.COLOR_RGB2GRAY)
     up = int(p.upsample) if left.shape[1] < p.upsample_below_px else 1
     if up > 1 and n_disp * up <= p.max_disparities:
-        return upsampled_disparity(left, right, fx, baseline_m, p, up)
+        return upsampled_disparity(left, right, fx, baseline_m, p, up, int(p.upsample_rows))
     factor = 1
     while n_disp / factor > p.max_disparities:
         factor *= 2
@@ -119,18 +135,21 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: f
 
 
 def upsampled_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: float,
-                        p: SGBMParams, factor: int) -> np.ndarray:
-    """SGBM on the pair enlarged `factor` times (bilinear), back on the original pixel grid:
-    each pixel the mean of its factor x factor block's valid disparities (NaN where none is
+                        p: SGBMParams, factor: int, rows: int = 1) -> np.ndarray:
+    """SGBM on the pair enlarged `factor` times in width and `rows` times in height
+    (bilinear), with the window and penalties `p.upsampled_*`, back on the original grid:
+    each pixel the mean of its rows x factor block's valid disparities (NaN where none is
     valid), divided by `factor`. Half-pixel steps of the enlarged search are quarter-pixel
     steps here, and a 2-4 px wide cane spans a whole matching window."""
     import cv2
 
     h, w = left.shape[:2]
-    size = (w * factor, h * factor)
+    size = (w * factor, h * rows)
     big = _sgbm(cv2.resize(left, size, interpolation=cv2.INTER_LINEAR),
                 cv2.resize(right, size, interpolation=cv2.INTER_LINEAR), fx * factor,
-                baseline_m, p)
+                baseline_m, replace(p, block_size=p.upsampled_block_size,
+                                    p1_per_px=p.upsampled_p1_per_px,
+                                    p2_per_px=p.upsampled_p2_per_px))
     # block means by area resampling (exact for a whole factor; 5x faster than numpy's
     # reshaped sums): the valid values' sum over the valid share of each block
     valid = np.isfinite(big)
@@ -154,7 +173,8 @@ def match_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: 
 
     Semi-global matching with its left-right consistency check, uniqueness margin and
     speckle filter (`sgbm_disparity`), at full resolution where the search range allows,
-    on images enlarged twice where they are narrower than 1000 px (`SGBMParams.upsample`).
+    on images enlarged twice in width where they are narrower than 1000 px
+    (`SGBMParams.upsample`, `upsample_rows`, `upsampled_block_size`).
     """
     return sgbm_disparity(left, right, fx, baseline_m, params)
 
