@@ -56,13 +56,6 @@ def measure(preset: str, n: int, seed: int, variants: dict[str, dict] | None = N
             for name, (w, c, wr, wc) in times.items()]
 
 
-def _both_ways():
-    from vinedata.clouds.stereo import SGBMParams
-
-    return SGBMParams(upsample_rows=2, upsampled_block_size=5, upsampled_p1_per_px=8,
-                      upsampled_p2_per_px=32)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--small", type=int, default=3, help="scans of preset small")
@@ -79,7 +72,6 @@ def main() -> None:
     from vinedata.clouds.stereo import SGBMParams
     from vinedata.synth import generate_scan
 
-    BOTH_WAYS = _both_ways()
     generate_scan(0, args.seed, "test")  # imports and first-call set-up out of the timings
     load0 = os.getloadavg()[0]
     variants = {"small": {}}
@@ -88,7 +80,8 @@ def main() -> None:
     if args.grey:
         variants["grey"] = {"matcher": SGBMParams(grey=True)}
     if args.both_ways:
-        variants["both"] = {"matcher": BOTH_WAYS}
+        variants["both"] = {"matcher": SGBMParams(upsample_rows=2, upsampled_block_size=5,
+                                                  upsampled_p1_per_px=8, upsampled_p2_per_px=32)}
     rows = measure("small", args.small, args.seed, variants)
     if args.full:
         rows += measure("full", args.full, args.seed)

@@ -112,23 +112,22 @@ MIN_ARM = 0.3  # of the vine spacing: shorter arms than this are not seen in a t
 TRUNK_WINDOW_M = 0.4  # how far from the post (x = 0) this vine's trunk may stand
 
 
-def cordon_extent(skel: Skeleton, arms: np.ndarray, trunk: np.ndarray, gap_m: float = 0.08,
+def cordon_extent(skel: Skeleton, arms: np.ndarray, top: np.ndarray | None, gap_m: float = 0.08,
                   vine_spacing_m: float = CONCORD_VINE_SPACING_M, step_m: float = 0.01
-                  ) -> tuple[float, float, float, float]:
-    """This vine's cordon along the row: (x_lo, x_hi, trunk x, cordon z).
+                  ) -> tuple[float, float, float]:
+    """This vine's cordon along the row: (x_lo, x_hi, cordon z).
 
     A neighbour's arm is a separate piece of wood along the same wire, so on each side of
-    the trunk's top (x = 0, the post, when no trunk is seen) this vine's cordon ends at a
-    gap of at least `gap_m` in the arms' coverage of x. Occlusion makes gaps too, so the
-    gap taken is the one nearest half a vine spacing out (where the arms of two vines
-    meet), among those beyond MIN_ARM spacings; with none there, the cordon ends half a
-    spacing out.
+    the trunk's top (`top`, from `trunk_top`; None when no trunk is seen: then x = 0, the
+    post) this vine's cordon ends at a gap of at least `gap_m` in the arms' coverage of x.
+    Occlusion makes gaps too, so the gap taken is the one nearest half a vine spacing out
+    (where the arms of two vines meet), among those beyond MIN_ARM spacings; with none
+    there, the cordon ends half a spacing out.
     """
     if not arms.any():
         raise CaneError("no cordon found (no thick, near-horizontal old wood in the skeleton)")
     pts, _ = edge_samples(skel.nodes, skel.edges[arms], step_m, midpoints=True)
     z = float(np.median(pts[:, 2]))
-    top = trunk_top(skel, trunk)
     x0 = float(top[0]) if top is not None else 0.0
     x = np.sort(pts[:, 0])
     half = 0.5 * vine_spacing_m
@@ -147,8 +146,7 @@ def cordon_extent(skel: Skeleton, arms: np.ndarray, trunk: np.ndarray, gap_m: fl
             return float(best)
         return float(x0 + sign * half)
 
-    trunk_x = x0 if top is not None else float("nan")
-    return side(-1), side(1), trunk_x, z
+    return side(-1), side(1), z
 
 
 def trunk_top(skel: Skeleton, trunk: np.ndarray) -> np.ndarray | None:
@@ -452,8 +450,8 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str, views=None
         raise CaneError("a single cluster with no branching: no cordon with canes on it")
     ecls = edge_classes(skel, points, classes, cordon_radius_m=p.cordon_radius_m)
     trunk, arms = split_cordon(skel, ecls)
-    lo, hi, trunk_x, z = cordon_extent(skel, arms, trunk, gap_m=p.gap_m,
-                                       vine_spacing_m=p.vine_spacing_m)
+    top = trunk_top(skel, trunk)
+    lo, hi, z = cordon_extent(skel, arms, top, gap_m=p.gap_m, vine_spacing_m=p.vine_spacing_m)
     cane = ecls == F.CANE
     if not cane.any():
         raise CaneError("no cane edges in the skeleton")
@@ -559,7 +557,8 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str, views=None
                  for c in kept]
     params = {**p.get_params(), "labels": points is not None and classes is not None}
     return VineCanes(scan_id=scan_id, canes=canes, cuts=[], cordon_extent_x=(lo, hi),
-                     cordon_z_m=z, trunk_x_m=trunk_x, trunk_top=trunk_top(skel, trunk),
+                     cordon_z_m=z, trunk_x_m=float(top[0]) if top is not None else float("nan"),
+                     trunk_top=top,
                      params=params, dropped_short=dropped,
                      dropped_thick=thick, dropped_duplicate=int(dup.sum()),
                      dropped_stub=int(stub.sum()))

@@ -102,22 +102,15 @@ def junction_recall(pred: Skeleton, truth: Skeleton, tol_m: float = 0.03,
         tj = tj[truth_mask_fn(tj)]
     if len(tj) == 0:
         return float("nan"), 0
-    pj = graph_junctions(pred)
-    if len(pj) == 0:
-        return 0.0, len(tj)
-    d, _ = cKDTree(pj).query(tj, k=1)
-    return float(np.mean(d <= tol_m)), len(tj)
+    return junction_matches(graph_junctions(pred), tj, tol_m)[1] / len(tj), len(tj)
 
 
 def junction_precision(pred: Skeleton, truth: Skeleton, tol_m: float = 0.03) -> float:
     """Fraction of predicted junctions with a true junction within tol_m (spurious forks)."""
-    pj, tj = graph_junctions(pred), graph_junctions(truth)
+    pj = graph_junctions(pred)
     if len(pj) == 0:
         return float("nan")
-    if len(tj) == 0:
-        return 0.0
-    d, _ = cKDTree(tj).query(pj, k=1)
-    return float(np.mean(d <= tol_m))
+    return junction_matches(pj, graph_junctions(truth), tol_m)[0] / len(pj)
 
 
 def radius_bias_by_class(pred: Skeleton, truth: Skeleton, edge_class: np.ndarray,
