@@ -16,7 +16,9 @@ Variants: `graph` (ours, the default), `graph-paper` (the paper's choices:
 `skeleton.methods.PAPER`), `graph-nocycles`, `graph` with the paper's cycle closure (any
 two leaves, `loop_angle_deg=180`), and `graph` without `axis_nodes`
 (`axis_radius_m=0`), with `axis_nodes`' fixed circle-fit tolerance instead of the one the
-cloud's noise sets (`axis_noise_rms=0`), without radius debiasing (`debias=False`), without pruning of
+cloud's noise sets (`axis_noise_rms=0`), without radius debiasing (`debias=False`), with the
+paper's radius smoothing between every two segments instead of along chains only
+(`radius_step_m=0`), without the radii's Huber weights (`radius_huber=0`), without pruning of
 redundant edges, without gap bridges (`bridge_m=0`).
 """
 
@@ -44,6 +46,8 @@ VARIANTS = {"graph": ("graph", {}), "graph-paper": ("graph-paper", {}),
             "graph, no axis_nodes": ("graph", {"axis_radius_m": 0.0}),
             "graph, fixed shell RMS": ("graph", {"axis_noise_rms": 0.0}),
             "graph, no debias": ("graph", {"debias": False}),
+            "graph, no chain smoothing": ("graph", {"radius_step_m": 0.0}),
+            "graph, no radius Huber": ("graph", {"radius_huber": 0.0}),
             "graph, no pruning": ("graph", {"prune_redundant": False}),
             "graph, no bridges": ("graph", {"bridge_m": 0.0})}
 
@@ -90,7 +94,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     out = {}
     print(f"{a.vines} vines x {a.seeds} seeds per case; mean ± 95 % CI")
-    print(f"{'case':<22} {'variant':<22} {'F1':>15} {'clusters/true':>15} {'radius err mm':>15} "
+    print(f"{'case':<22} {'variant':<26} {'F1':>15} {'clusters/true':>15} {'radius err mm':>15} "
           f"{'junct P':>8} {'junct R':>8} {'s':>6}")
     cases = [(c, nz, g, False) for c, (nz, g) in CASES.items()]
     if a.synth:
@@ -117,7 +121,7 @@ def main(argv=None) -> int:
             out.setdefault(case, {})[v] = {"f1": f1, "clusters_ratio": cl, "radius_error_mm": re,
                                            "junction_precision": jp, "junction_recall": jr,
                                            "seconds": sec / len(ms), "clouds": len(ms)}
-            print(f"{case:<22} {v:<22} {f1[0]:7.3f} ± {f1[1]:.3f} {cl[0]:7.2f} ± {cl[1]:.2f}  "
+            print(f"{case:<22} {v:<26} {f1[0]:7.3f} ± {f1[1]:.3f} {cl[0]:7.2f} ± {cl[1]:.2f}  "
                   f"{re[0]:7.2f} ± {re[1]:.2f} {jp:8.2f} {jr:8.2f} {sec / len(ms):6.2f}", flush=True)
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))

@@ -12,6 +12,7 @@ from typing import Any
 # the graph method as the paper describes it
 PAPER: dict[str, Any] = {"neighbour_radius_m": 0.025, "fit": "line", "prior_factor": 1.0,
                          "axis_radius_m": 0.0, "prune_redundant": False, "debias": False,
+                         "radius_step_m": 0.0, "radius_huber": 0.0,
                          "smooth_iterations": 0, "bridge_m": 0.0, "loop_angle_deg": 180.0}
 
 # name -> ("module:class", parameters the name fixes)

@@ -277,6 +277,40 @@ def test_noise_variance_and_debiased_radii_on_known_noise():
     assert (fit.debias_radii(np.array([0.001]), 1.0) >= 0.0005).all()  # never below r/2
 
 
+def test_huber_weights_let_a_neighbours_points_count_as_far_as_the_noise_explains():
+    # one 4 mm segment: 90 points at 4 mm, 10 of a neighbouring cane at 14 mm
+    seg = np.r_[np.zeros(100, int), -1]
+    dist = np.r_[np.full(90, 0.004), np.full(10, 0.014), 0.004]
+    segs = np.array([[0, 1]])
+    plain = fit.estimate_radii(dist, seg, segs, 2, prior_factor=0.0, smooth_factor=0.0)
+    assert np.isclose(plain[0], 0.005)  # the mean: 1 mm too thick
+    w = fit.huber_weights(dist, seg, plain, 0.001)
+    assert np.allclose(w[:90], 1.0) and np.allclose(w[90:100], 0.001 / 0.009) and w[100] == 0
+    r = plain
+    for _ in range(3):
+        r = fit.estimate_radii(dist, seg, segs, 2, prior_factor=0.0, smooth_factor=0.0,
+                               weights=fit.huber_weights(dist, seg, r, 0.001))
+    assert abs(r[0] - 0.004) < 0.0002
+
+
+def test_chain_smoothing_smooths_along_a_cane_not_across_its_junction():
+    # a cordon (segments 0, 1; 20 mm) meeting a cane (segments 2, 3; 4 mm) at endpoint 2,
+    # the cane's radii noisy per segment (3.5 and 4.5 mm); endpoint 2 is a junction
+    segs = np.array([[0, 1], [1, 2], [2, 3], [3, 4], [2, 5]])
+    seg = np.repeat(np.arange(5), 100)
+    dist = np.repeat([0.02, 0.02, 0.0035, 0.0045, 0.02], 100)
+    w = fit.chain_smoothing(segs, 6, 0.5, variance=0.003**2, step_m=0.00015)
+    assert w[2] == 0.0 and w[0] == w[4] == w[5] == 0.0  # junction and loose ends
+    assert np.isclose(w[1], 400.0) and np.isclose(w[3], 400.0)  # (3 mm / 0.15 mm)² points
+    r = fit.estimate_radii(dist, seg, segs, 6, prior_factor=0.0, smooth_factor=0.1,
+                           variance=0.003**2, step_m=0.00015)
+    assert np.allclose(r[[0, 1, 4]], 0.02)  # the cordon untouched by the cane
+    assert abs(r[2] - r[3]) < 0.0003 and np.isclose(r[2:4].mean(), 0.004)
+    # the paper's smoothing between every two segments pulls the cordon down at the junction
+    paper = fit.estimate_radii(dist, seg, segs, 6, prior_factor=0.0, smooth_factor=0.1)
+    assert paper[1] < 0.0195 and paper[2] > 0.005
+
+
 def test_cut_gaps_removes_the_asked_share_in_balls():
     from skeleton.tubes import cut_gaps
 
@@ -459,7 +493,7 @@ def test_parameters_round_trip_and_are_what_the_skeleton_records():
         ("loop_angle_deg", 45.0), ("axis_radius_m", 0.05), ("axis_noise_rms", 2.0),
         ("smooth_iterations", 0), ("prune_redundant", True), ("fit", "joint"),
         ("radius_prior_m", 0.005), ("prior_factor", 0.05), ("smooth_factor", 0.1),
-        ("debias", True), ("radius_min_m", 0.001), ("radius_max_m", 0.06), ("assign_m", 0.03),
+        ("debias", True), ("radius_step_m", 0.00015), ("radius_huber", 1.0), ("radius_min_m", 0.001), ("radius_max_m", 0.06), ("assign_m", 0.03),
         ("fit_points_per_segment", 48), ("fit_iterations", 5), ("huber_m", 0.002), ("bridge_m", 0.06), ("seed", 0)]
 
 

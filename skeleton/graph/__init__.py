@@ -3,7 +3,7 @@
     clean_points ─ voxel_downsample ─ [axis_nodes] ─ radius_graph ─ spanning_forest
     ─ close_cycles ─ [continuing_closures] ─ detect_loops ─ remove_barbs ─ topology
     ─ split_segments ─ assign_points ─ fit_lines ─ [redundant_edges: prune, refit]
-    ─ assign_points ─ fit_lines ─ estimate_radii ─ [debias_radii] ─ [bridge_gaps]
+    ─ assign_points ─ fit_lines ─ estimate_radii ─ [noise-aware radii] ─ [debias_radii] ─ [bridge_gaps]
     ─ drop_short_clusters ─> Skeleton
 
 [bracketed] steps are ours, each with a parameter that turns it off (`graph-paper`).
@@ -24,7 +24,7 @@ import numpy as np
 from vinedata.errors import VineError
 from vinedata.geometry import clean_points
 
-from skeleton.graph.fit import (assign_points, debias_radii, estimate_radii, fit_lines, fit_subset,
+from skeleton.graph.fit import (assign_points, debias_radii, estimate_radii, huber_weights, fit_lines, fit_subset,
                                 mean_radii, noise_variance, point_distances, split_segments)
 from skeleton.graph.paper import (close_cycles, closed_forest, detect_loops, radius_graph, remove_barbs,
                                   spanning_forest, topology, voxel_downsample)
@@ -73,6 +73,13 @@ class GraphSkeletonizer(Skeletonizer):
     debias : take the noise's bias out of the radii (`fit.debias_radii`, with the noise
         variance `fit.noise_variance` measured on the cloud itself): under 3 mm noise a
         4.5 mm cane's points lie 5.4 mm from its axis on average.
+    radius_step_m : `fit.chain_smoothing`: how much a radius may change from one segment to
+        the next along a chain; smoothing there weighs σ²/step² points (σ² measured as for
+        `debias`), none across junctions, where a cane meets thicker wood (0.15 mm; 0: the
+        paper's γ_s between every two segments that share an endpoint).
+    radius_huber : the radii's points weighted by a Huber loss of this many noise σ (at
+        least 1 mm) on their distance's residual (`fit.huber_weights`, 3 reweightings;
+        1.0; 0: every point counts fully, as in the paper).
     radius_min_m, radius_max_m : physical radius range (1 mm, 60 mm).
     assign_m : points farther than this from every segment are not fitted (30 mm).
     fit_points_per_segment : the line and radius fits use a random subset of the cloud of
@@ -88,7 +95,7 @@ class GraphSkeletonizer(Skeletonizer):
 
     method = "graph"
     positive = ("voxel_m", "neighbour_radius_m", "segment_m", "assign_m", "loop_angle_deg")
-    optional = ("axis_radius_m", "axis_noise_rms", "bridge_m")
+    optional = ("axis_radius_m", "axis_noise_rms", "bridge_m", "radius_step_m", "radius_huber")
 
     def __init__(self, voxel_m: float = 0.015, neighbour_radius_m: float = 0.035,
                  barb_length_m: float = 0.03, loop_length_m: float = 0.22,
@@ -98,7 +105,8 @@ class GraphSkeletonizer(Skeletonizer):
                  axis_noise_rms: float = 2.0,
                  smooth_iterations: int = 0, prune_redundant: bool = True, fit: str = "joint",
                  radius_prior_m: float = 0.005, prior_factor: float = 0.05,
-                 smooth_factor: float = 0.1, debias: bool = True, radius_min_m: float = 0.001,
+                 smooth_factor: float = 0.1, debias: bool = True, radius_step_m: float = 0.00015,
+                 radius_huber: float = 1.0, radius_min_m: float = 0.001,
                  radius_max_m: float = 0.06, assign_m: float = 0.03,
                  fit_points_per_segment: int = 48, fit_iterations: int = 5,
                  huber_m: float = 0.002, bridge_m: float = 0.06, seed: int = 0):
@@ -120,6 +128,8 @@ class GraphSkeletonizer(Skeletonizer):
         self.prior_factor = prior_factor
         self.smooth_factor = smooth_factor
         self.debias = debias
+        self.radius_step_m = radius_step_m
+        self.radius_huber = radius_huber
         self.radius_min_m = radius_min_m
         self.radius_max_m = radius_max_m
         self.assign_m = assign_m
@@ -217,9 +227,8 @@ def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Sk
         dist = point_distances(fit_pts, seg, endpoints, segments)
         radius = estimate_radii(dist, seg, segments, len(endpoints), p.radius_prior_m,
                                 p.prior_factor, p.smooth_factor, (p.radius_min_m, p.radius_max_m))
-        if p.debias:
-            sigma2 = noise_variance(dist, seg, len(segments), radius)
-            radius = debias_radii(radius, sigma2, p.radius_min_m)
+        if p.debias or p.radius_step_m > 0 or p.radius_huber > 0:
+            radius = noise_aware_radii(dist, seg, segments, len(endpoints), radius, p)
     endpoints, segments = compact(endpoints, segments)
     sk = Skeleton.from_graph(endpoints, segments, radius, params)
     if p.bridge_m > 0:
@@ -230,6 +239,24 @@ def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Sk
     if len(sk.edges) == 0:
         _warn_empty(len(pts), len(nodes))
     return sk
+
+
+def noise_aware_radii(dist: np.ndarray, seg: np.ndarray, segments: np.ndarray, n_endpoints: int,
+                      radius: np.ndarray, p: GraphSkeletonizer, reweightings: int = 3
+                      ) -> np.ndarray:
+    """The radii again with what the cloud's noise says: σ² (`fit.noise_variance`, on the
+    first radii's thick wood) sets the smoothing along chains (`radius_step_m`), the
+    Huber weights of the points (`radius_huber`) and the debiasing (`debias`)."""
+    sigma2 = noise_variance(dist, seg, len(segments), radius)
+    args = (dist, seg, segments, n_endpoints, p.radius_prior_m, p.prior_factor, p.smooth_factor,
+            (p.radius_min_m, p.radius_max_m))
+    radius = estimate_radii(*args, variance=sigma2, step_m=p.radius_step_m)
+    if p.radius_huber > 0:
+        scale = max(p.radius_huber * np.sqrt(sigma2), 0.001)
+        for _ in range(reweightings):
+            radius = estimate_radii(*args, weights=huber_weights(dist, seg, radius, scale),
+                                    variance=sigma2, step_m=p.radius_step_m)
+    return debias_radii(radius, sigma2, p.radius_min_m) if p.debias else radius
 
 
 def fit_topology(adj, nodes: np.ndarray, points: np.ndarray, p: GraphSkeletonizer,

@@ -230,13 +230,18 @@ def fit_lines(points: np.ndarray, seg: np.ndarray, endpoints: np.ndarray, segmen
 def estimate_radii(dist: np.ndarray, seg: np.ndarray, segments: np.ndarray, n_endpoints: int,
                    prior_m: float = 0.005, prior_factor: float = 1.0, smooth_factor: float = 0.1,
                    radius_range_m: tuple[float, float] = (0.001, 0.06),
-                   weights: np.ndarray | None = None) -> np.ndarray:
+                   weights: np.ndarray | None = None, variance: float = 0.0,
+                   step_m: float = 0.0) -> np.ndarray:
     """Radius estimation: joint linear least squares of prior, smoothing and point fitting.
 
-    Minimises Σ_k w_k (r_{s_k} − δ_k)² + γ_p Σ_i (r_i − r_prior)² + γ_s Σ_{i~j} (r_i − r_j)²,
-    with γ_p = prior_factor·k, γ_s = smooth_factor·k, k = points per radius, i~j for
-    segments sharing an endpoint. The system is block-diagonal over clusters, so one
-    sparse solve is the per-cluster solves at once. Radii are clamped to `radius_range_m`.
+    Minimises Σ_k w_k (r_{s_k} − δ_k)² + γ_p Σ_i (r_i − r_prior)² + Σ_{i~j} γ_ij (r_i − r_j)²,
+    with γ_p = prior_factor·k, k = points per radius, i~j for segments sharing an endpoint.
+    The paper's smoothing is γ_ij = γ_s = smooth_factor·k for every pair. With `step_m` > 0
+    (`chain_smoothing`) pairs that meet at a junction (an endpoint of degree 3+: a cane on a
+    cordon) are not smoothed, and pairs along a chain get the weight a radius step of
+    `step_m` per segment has against the points' noise, max(σ²/step_m², γ_s), σ² =
+    `variance`. The system is block-diagonal over clusters, so
+    one sparse solve is the per-cluster solves at once. Radii are clamped to `radius_range_m`.
     """
     S = len(segments)
     if S == 0:
@@ -247,18 +252,31 @@ def estimate_radii(dist: np.ndarray, seg: np.ndarray, segments: np.ndarray, n_en
     n = np.bincount(s, weights=w, minlength=S)
     k = max(n.sum() / S, 1.0)
     gp, gs = prior_factor * k, smooth_factor * k
-    # segments sharing an endpoint: pairs within each endpoint's incidence list
+    # segments sharing an endpoint: pairs within each endpoint's incidence list, weighted by
+    # the endpoint (the paper's γ_s everywhere, or `chain_smoothing`'s weights)
     inc_end = segments.ravel()
     inc_seg = np.repeat(np.arange(S), 2)
     M = coo_matrix((np.ones(2 * S), (inc_end, inc_seg)), shape=(n_endpoints, S)).tocsr()
-    adj = (M.T @ M).tocoo()
+    wend = chain_smoothing(segments, n_endpoints, gs, variance, step_m) if step_m > 0 \
+        else np.full(n_endpoints, gs)
+    adj = (M.T @ diags(wend) @ M).tocoo()
     off = adj.row != adj.col
-    Adj = coo_matrix((np.ones(off.sum()), (adj.row[off], adj.col[off])), shape=(S, S)).tocsr()
+    Adj = coo_matrix((adj.data[off], (adj.row[off], adj.col[off])), shape=(S, S)).tocsr()
     L = diags(np.asarray(Adj.sum(axis=1)).ravel()) - Adj
-    A = diags(n + gp) + gs * L
+    A = diags(n + gp) + L
     b = np.bincount(s, weights=w * dist[m], minlength=S) + gp * prior_m
     r = spsolve(A.tocsc(), b)
     return np.clip(np.atleast_1d(r), *radius_range_m)
+
+
+def chain_smoothing(segments: np.ndarray, n_endpoints: int, smooth: float, variance: float,
+                    step_m: float) -> np.ndarray:
+    """Per endpoint, the smoothing weight between the segments that meet there: along a
+    chain (degree 2) the weight of a radius step of `step_m` against noise of `variance`
+    (σ²/step², in points), at least `smooth`; none at a junction (degree 3+), where a cane
+    meets thicker wood and the radius jumps."""
+    deg = np.bincount(segments.ravel(), minlength=n_endpoints)
+    return np.where(deg == 2, max(variance / step_m**2, smooth), 0.0)
 
 
 def noise_variance(dist: np.ndarray, seg: np.ndarray, n_segments: int,
@@ -296,6 +314,18 @@ def noise_variance(dist: np.ndarray, seg: np.ndarray, n_segments: int,
         if thick.sum() >= min_thick:
             return float(np.median(var[thick]))
     return first
+
+
+def huber_weights(dist: np.ndarray, seg: np.ndarray, radius: np.ndarray, scale_m: float
+                  ) -> np.ndarray:
+    """Per point, the weight of a Huber loss of scale `scale_m` on its distance's residual
+    from its segment's radius (1 within the scale, scale/|residual| beyond): points of a
+    neighbouring cane, a mismatched pixel or a cane's fringe count as far as the noise
+    explains them (0 for points of no segment)."""
+    m = seg >= 0
+    a = np.zeros(len(dist))
+    a[m] = np.abs(dist[m] - radius[seg[m]])
+    return np.where(m, np.where(a <= scale_m, 1.0, scale_m / np.maximum(a, 1e-12)), 0.0)
 
 
 def debias_radii(radius: np.ndarray, variance: float, radius_min_m: float = 0.001) -> np.ndarray:
