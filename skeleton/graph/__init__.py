@@ -3,7 +3,8 @@
     clean_points ─ voxel_downsample ─ [axis_nodes] ─ radius_graph ─ spanning_forest
     ─ close_cycles ─ [continuing_closures] ─ detect_loops ─ remove_barbs ─ topology
     ─ split_segments ─ assign_points ─ fit_lines ─ [redundant_edges: prune, refit]
-    ─ assign_points ─ fit_lines ─ estimate_radii ─ [noise-aware radii] ─ [debias_radii] ─ [bridge_gaps]
+    ─ assign_points ─ fit_lines ─ estimate_radii ─ [chain_smoothing, huber_weights, debias_radii]
+    ─ [bridge_gaps]
     ─ drop_short_clusters ─> Skeleton
 
 [bracketed] steps are ours, each with a parameter that turns it off (`graph-paper`).
@@ -24,8 +25,9 @@ import numpy as np
 from vinedata.errors import VineError
 from vinedata.geometry import clean_points
 
-from skeleton.graph.fit import (assign_points, debias_radii, estimate_radii, huber_weights, fit_lines, fit_subset,
-                                mean_radii, noise_variance, point_distances, split_segments)
+from skeleton.graph.fit import (assign_points, debias_radii, estimate_radii, fit_lines, fit_subset,
+                                huber_weights, mean_radii, noise_variance, point_distances,
+                                split_segments)
 from skeleton.graph.paper import (close_cycles, closed_forest, detect_loops, radius_graph, remove_barbs,
                                   spanning_forest, topology, voxel_downsample)
 from skeleton.graph.refine import (axis_nodes, bridge_gaps, cluster_keep, continuing_closures,
@@ -250,7 +252,8 @@ def noise_aware_radii(dist: np.ndarray, seg: np.ndarray, segments: np.ndarray, n
     sigma2 = noise_variance(dist, seg, len(segments), radius)
     args = (dist, seg, segments, n_endpoints, p.radius_prior_m, p.prior_factor, p.smooth_factor,
             (p.radius_min_m, p.radius_max_m))
-    radius = estimate_radii(*args, variance=sigma2, step_m=p.radius_step_m)
+    if p.radius_step_m > 0:  # (without it the solve is the first one's)
+        radius = estimate_radii(*args, variance=sigma2, step_m=p.radius_step_m)
     if p.radius_huber > 0:
         scale = max(p.radius_huber * np.sqrt(sigma2), 0.001)
         for _ in range(reweightings):

@@ -240,8 +240,8 @@ def estimate_radii(dist: np.ndarray, seg: np.ndarray, segments: np.ndarray, n_en
     (`chain_smoothing`) pairs that meet at a junction (an endpoint of degree 3+: a cane on a
     cordon) are not smoothed, and pairs along a chain get the weight a radius step of
     `step_m` per segment has against the points' noise, max(σ²/step_m², γ_s), σ² =
-    `variance`. The system is block-diagonal over clusters, so
-    one sparse solve is the per-cluster solves at once. Radii are clamped to `radius_range_m`.
+    `variance`. The system is block-diagonal over clusters, so one sparse solve is the
+    per-cluster solves at once. Radii are clamped to `radius_range_m`.
     """
     S = len(segments)
     if S == 0:
