@@ -284,13 +284,21 @@ def test_huber_weights_let_a_neighbours_points_count_as_far_as_the_noise_explain
     segs = np.array([[0, 1]])
     plain = fit.estimate_radii(dist, seg, segs, 2, prior_factor=0.0, smooth_factor=0.0)
     assert np.isclose(plain[0], 0.005)  # the mean: 1 mm too thick
-    w = fit.huber_weights(dist, seg, plain, 0.001)
-    assert np.allclose(w[:90], 1.0) and np.allclose(w[90:100], 0.001 / 0.009) and w[100] == 0
+    w = fit.huber_weights(dist - plain[0], 0.001)
+    assert np.allclose(w[:90], 1.0) and np.allclose(w[90:100], 0.001 / 0.009)
+    assert np.array_equal(fit.huber_weights(np.array([-0.0005, 0.0]), 0.001), [1.0, 1.0])
     r = plain
     for _ in range(3):
         r = fit.estimate_radii(dist, seg, segs, 2, prior_factor=0.0, smooth_factor=0.0,
-                               weights=fit.huber_weights(dist, seg, r, 0.001))
+                               weights=fit.huber_weights(dist - r[0], 0.001))
     assert abs(r[0] - 0.004) < 0.0002
+    # the point of no segment (seg −1) weighs nothing, whatever its weight
+    w_odd = fit.huber_weights(dist - r[0], 0.001)
+    w_odd[100] = 50.0
+    assert np.allclose(fit.estimate_radii(dist, seg, segs, 2, prior_factor=0.0, smooth_factor=0.0,
+                                          weights=w_odd),
+                       fit.estimate_radii(dist, seg, segs, 2, prior_factor=0.0, smooth_factor=0.0,
+                                          weights=fit.huber_weights(dist - r[0], 0.001)))
 
 
 def test_chain_smoothing_smooths_along_a_cane_not_across_its_junction():

@@ -176,12 +176,12 @@ def test_upsampled_disparity_is_the_block_mean_of_valid_values_on_the_original_g
 
     monkeypatch.setattr(stereo, "_sgbm", fake)  # the enlarged map, 2 x 4 (or its 2nd row)
     d = stereo.upsampled_disparity(np.zeros((1, 2), np.uint8), np.zeros((1, 2), np.uint8),
-                                   FX, B, SGBMParams(upsample_rows=2), 2)
+                                   FX, B, SGBMParams(upsample_rows=2))
     np.testing.assert_allclose(d, [[(1 + 3 + 5 + 7) / 4 / 2, 8.0 / 2]])
     assert seen == {"shape": (2, 4), "fx": 2 * FX, "block": 3, "p": (4, 16)}
     # the columns alone (the default): each pixel the mean of its two enlarged columns
     d = stereo.upsampled_disparity(np.zeros((1, 2), np.uint8), np.zeros((1, 2), np.uint8),
-                                   FX, B, SGBMParams(), 2)
+                                   FX, B, SGBMParams())
     np.testing.assert_allclose(d, [[(5 + 7) / 2 / 2, 8.0 / 2]])
     assert seen["shape"] == (1, 4) and seen["block"] == 3
 

@@ -256,9 +256,11 @@ def noise_aware_radii(dist: np.ndarray, seg: np.ndarray, segments: np.ndarray, n
         radius = estimate_radii(*args, variance=sigma2, step_m=p.radius_step_m)
     if p.radius_huber > 0:
         scale = max(p.radius_huber * np.sqrt(sigma2), 0.001)
+        on = seg >= 0  # (points of no segment are not in the radii)
         for _ in range(reweightings):
-            radius = estimate_radii(*args, weights=huber_weights(dist, seg, radius, scale),
-                                    variance=sigma2, step_m=p.radius_step_m)
+            res = np.where(on, dist - radius[np.where(on, seg, 0)], 0.0)
+            radius = estimate_radii(*args, weights=huber_weights(res, scale), variance=sigma2,
+                                    step_m=p.radius_step_m)
     return debias_radii(radius, sigma2, p.radius_min_m) if p.debias else radius
 
 

@@ -190,7 +190,7 @@ def fit_lines(points: np.ndarray, seg: np.ndarray, endpoints: np.ndarray, segmen
     cost, res, d, t, c = cost_terms(X, r)
     mu = 1e-3
     for _ in range(iterations):
-        w = np.where(np.abs(res) <= huber_m, 1.0, np.sqrt(huber_m / np.maximum(np.abs(res), 1e-12)))
+        w = np.sqrt(huber_weights(res, huber_m))
         g = (c - p) / np.maximum(d, 1e-12)[:, None]
         q = np.concatenate([(w * (1 - t))[:, None] * g, (w * t)[:, None] * g]
                            + ([-w[:, None]] if joint else []), axis=1)
@@ -316,16 +316,14 @@ def noise_variance(dist: np.ndarray, seg: np.ndarray, n_segments: int,
     return first
 
 
-def huber_weights(dist: np.ndarray, seg: np.ndarray, radius: np.ndarray, scale_m: float
-                  ) -> np.ndarray:
-    """Per point, the weight of a Huber loss of scale `scale_m` on its distance's residual
-    from its segment's radius (1 within the scale, scale/|residual| beyond): points of a
-    neighbouring cane, a mismatched pixel or a cane's fringe count as far as the noise
-    explains them (0 for points of no segment)."""
-    m = seg >= 0
-    a = np.zeros(len(dist))
-    a[m] = np.abs(dist[m] - radius[seg[m]])
-    return np.where(m, np.where(a <= scale_m, 1.0, scale_m / np.maximum(a, 1e-12)), 0.0)
+def huber_weights(residual: np.ndarray, scale_m: float) -> np.ndarray:
+    """Per residual, the weight of a Huber loss of scale `scale_m` in iteratively reweighted
+    least squares: 1 within the scale, scale/|residual| beyond. `fit_lines` takes their
+    square roots on its Jacobian rows; the radii take them on the points (a neighbouring
+    cane's points, a mismatched pixel or a cane's fringe count as far as the noise explains
+    them)."""
+    a = np.abs(residual)
+    return np.where(a <= scale_m, 1.0, scale_m / np.maximum(a, 1e-12))
 
 
 def debias_radii(radius: np.ndarray, variance: float, radius_min_m: float = 0.001) -> np.ndarray:

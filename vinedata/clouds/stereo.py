@@ -119,7 +119,7 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: f
         right = cv2.cvtColor(np.ascontiguousarray(right, np.uint8), cv2.COLOR_RGB2GRAY)
     up = int(p.upsample) if left.shape[1] < p.upsample_below_px else 1
     if up > 1 and n_disp * up <= p.max_disparities:
-        return upsampled_disparity(left, right, fx, baseline_m, p, up)
+        return upsampled_disparity(left, right, fx, baseline_m, p)
     factor = 1
     while n_disp / factor > p.max_disparities:
         factor *= 2
@@ -135,15 +135,16 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: f
 
 
 def upsampled_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: float,
-                        p: SGBMParams, factor: int) -> np.ndarray:
-    """SGBM on the pair enlarged `factor` times in width and `p.upsample_rows` times in
+                        p: SGBMParams) -> np.ndarray:
+    """SGBM on the pair enlarged `p.upsample` times in width and `p.upsample_rows` times in
     height (bilinear), with the window and penalties `p.upsampled_*`, back on the original
     grid: each pixel the mean of its block's valid disparities (NaN where none is
-    valid), divided by `factor`. Half-pixel steps of the enlarged search are quarter-pixel
+    valid), divided by `p.upsample`. Half-pixel steps of the enlarged search are quarter-pixel
     steps here, and a 2-4 px wide cane spans a whole matching window."""
     import cv2
 
     h, w = left.shape[:2]
+    factor = int(p.upsample)
     size = (w * factor, h * int(p.upsample_rows))
     big = _sgbm(cv2.resize(left, size, interpolation=cv2.INTER_LINEAR),
                 cv2.resize(right, size, interpolation=cv2.INTER_LINEAR), fx * factor,
