@@ -149,16 +149,34 @@ def cordon_extent(skel: Skeleton, arms: np.ndarray, top: np.ndarray | None, gap_
     return side(-1), side(1), z
 
 
-def trunk_top(skel: Skeleton, trunk: np.ndarray) -> np.ndarray | None:
-    """Where this vine's trunk meets its cordon: the highest node of the trunk's edges within
-    TRUNK_WINDOW_M of the post (the trunk stands beside it, at the frame's x = 0: steep old
-    wood further out is a neighbour's arm bending or a mislabelled cane); None when no trunk
-    is seen there."""
+def trunk_top(skel: Skeleton, trunk: np.ndarray, arms: np.ndarray | None = None,
+              fork_m: float = 0.2, step_m: float = 0.01) -> np.ndarray | None:
+    """Where this vine's trunk forks into its arms, within TRUNK_WINDOW_M of the post (the
+    trunk stands beside it, at the frame's x = 0: steep old wood further out is a
+    neighbour's arm bending or a mislabelled cane); None when no trunk is seen there.
+
+    A trunk forks below the wire and its arms rise to it, so the steep first centimetres
+    of an arm read as trunk: the highest trunk node lies up to 10 cm above and beside the
+    fork. With the arms given, the fork is the lowest trunk node within `fork_m` below the
+    cordon's height (the arms' median z) that an arm leaves or where the trunk itself
+    branches (three trunk edges: both arms steep at first); without one (or without
+    arms), the highest trunk node.
+    """
     if not trunk.any():
         return None
-    t = skel.nodes[np.unique(skel.edges[trunk])]
-    t = t[np.abs(t[:, 0]) <= TRUNK_WINDOW_M]
-    return t[np.argmax(t[:, 2])].copy() if len(t) else None
+    tn = np.unique(skel.edges[trunk])
+    tn = tn[np.abs(skel.nodes[tn, 0]) <= TRUNK_WINDOW_M]
+    if not len(tn):
+        return None
+    if arms is not None and arms.any():
+        pts, _ = edge_samples(skel.nodes, skel.edges[arms], step_m, midpoints=True)
+        z = float(np.median(pts[:, 2]))
+        branches = np.bincount(skel.edges[trunk].ravel(), minlength=len(skel.nodes)) >= 3
+        branches[skel.edges[arms].ravel()] = True
+        fork = tn[branches[tn] & (skel.nodes[tn, 2] >= z - fork_m) & (skel.nodes[tn, 2] <= z)]
+        if len(fork):
+            return skel.nodes[fork[np.argmin(skel.nodes[fork, 2])]].copy()
+    return skel.nodes[tn[np.argmax(skel.nodes[tn, 2])]].copy()
 
 
 # ---- step 5: bases ------------------------------------------------------------------------
@@ -450,7 +468,7 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str, views=None
         raise CaneError("a single cluster with no branching: no cordon with canes on it")
     ecls = edge_classes(skel, points, classes, cordon_radius_m=p.cordon_radius_m)
     trunk, arms = split_cordon(skel, ecls)
-    top = trunk_top(skel, trunk)
+    top = trunk_top(skel, trunk, arms)
     lo, hi, z = cordon_extent(skel, arms, top, gap_m=p.gap_m, vine_spacing_m=p.vine_spacing_m)
     cane = ecls == F.CANE
     if not cane.any():
