@@ -275,6 +275,33 @@ def test_a_fragment_beyond_a_crossing_is_adopted_by_the_cane_it_goes_on_from():
     assert len(vc70.canes) == 3 and sum(not c.attached for c in vc70.canes) == 1
 
 
+def test_fragments_end_to_end_are_chained_into_one():
+    """A cane whose base is hidden and which is broken again 20 cm on is two fragments end
+    to end (a 4 cm gap where it bends 38 degrees, past what `bridge_gaps` follows): chained
+    into one fragment as long as both. A piece that turns 70 degrees at the gap is another
+    cane's: left alone; chain_m=0 keeps both."""
+    def vine(turn_deg: float):
+        b = Builder()
+        ti = b.path(line([0.05, 0, 0.0], [0.05, 0, 1.7], 0.05), 0.03, F.CORDON, 1)
+        b.path(line([0.05, 0, 1.7], [-1.0, 0, 1.7]), 0.02, F.CORDON, 2, start=ti[-1])
+        b.path(line([0.05, 0, 1.7], [1.0, 0, 1.7]), 0.02, F.CORDON, 3, start=ti[-1])
+        up = np.array([0.0, -0.3, 1.0]) / np.linalg.norm([0.0, -0.3, 1.0])
+        a0 = np.array([0.5, -0.03, 1.8])  # 10 cm above the arm: the base is hidden
+        a1 = a0 + 0.2 * up
+        b.path(line(a0, a1), 0.004, F.CANE, 10)
+        t = np.radians(turn_deg)
+        d = np.cos(t) * up + np.sin(t) * np.array([1.0, 0, 0])
+        b0 = a1 + 0.04 * up
+        b.path(line(b0, b0 + 0.25 * d), 0.004, F.CANE, 10)
+        return b.skeleton()
+
+    vc = CaneModel().run(vine(38.0), scan_id="v")
+    assert len(vc.canes) == 1 and not vc.canes[0].attached
+    assert vc.canes[0].length_m == pytest.approx(0.49, abs=0.01)  # 20 + 4 (bridged) + 25 cm
+    assert len(CaneModel(chain_m=0.0).run(vine(38.0), scan_id="v").canes) == 2
+    assert len(CaneModel().run(vine(70.0), scan_id="v").canes) == 2
+
+
 def test_a_short_cane_ending_in_a_junction_is_a_stub_not_a_cane():
     """G rises 13 cm from the arm to where H crosses, and nothing goes on beyond H."""
     b, g = occluded_behind_a_crossing(tip=(0.3, -0.05, 1.82), beyond=False)

@@ -400,7 +400,10 @@ class CaneModel:
     kink_deg: a traced path turning sharper than this is split there (180: never);
     max_diameter_m: thicker traced paths are old wood or a tangle, not canes (Concord canes
     are pencil-thick, 7-10 mm; the odd bull cane reaches 15 mm);
-    min_cane_m: traced pieces shorter than this are skeleton noise, not canes.
+    min_cane_m: traced pieces shorter than this are skeleton noise, not canes;
+    adopt_m / adopt_turn_deg: a fragment within this of a cane's tip, leaving in its
+    direction, is that cane going on (`adopt_fragments`);
+    chain_m: fragments end to end within this (the same turn) are one fragment (0: never).
     """
 
     RANGES = {"internode_m": (0.02, 0.5), "vine_spacing_m": (0.5, 6.0),
@@ -410,7 +413,8 @@ class CaneModel:
               "max_turn_deg": (5.0, 120.0), "radius_weight_deg": (0.0, 200.0),
               "bridge_m": (0.0, 0.5), "kink_deg": (10.0, 180.0), "max_diameter_m": (0.002, 0.1),
               "min_cane_m": (0.0, 0.5), "adopt_m": (0.0, 0.5), "adopt_turn_deg": (5.0, 120.0),
-              "dup_m": (0.0, 0.1), "dup_share": (0.0, 1.0), "stub_m": (0.0, 1.0)}
+              "dup_m": (0.0, 0.1), "dup_share": (0.0, 1.0), "stub_m": (0.0, 1.0),
+              "chain_m": (0.0, 0.5)}
 
     def __init__(self, internode_m: float = CONCORD_INTERNODE_M,
                  vine_spacing_m: float = CONCORD_VINE_SPACING_M, cordon_radius_m: float = 0.009,
@@ -420,7 +424,8 @@ class CaneModel:
                  radius_weight_deg: float = 20.0, bridge_m: float = 0.15,
                  kink_deg: float = 60.0, max_diameter_m: float = 0.016,
                  min_cane_m: float = 0.04, adopt_m: float = 0.10, adopt_turn_deg: float = 45.0,
-                 dup_m: float = 0.015, dup_share: float = 0.3, stub_m: float = 0.2):
+                 dup_m: float = 0.015, dup_share: float = 0.3, stub_m: float = 0.2,
+                 chain_m: float = 0.10):
         self.internode_m = internode_m
         self.vine_spacing_m = vine_spacing_m
         self.cordon_radius_m = cordon_radius_m
@@ -440,6 +445,7 @@ class CaneModel:
         self.dup_m = dup_m
         self.dup_share = dup_share
         self.stub_m = stub_m
+        self.chain_m = chain_m
         for k, (lo, hi) in self.RANGES.items():
             check_number("cane model", k, getattr(self, k), lo, hi)
 
@@ -522,6 +528,10 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str, views=None
     if p.adopt_m > 0:
         pieces, alias = adopt_fragments(skel, pieces, bridge_m=p.adopt_m,
                                         max_turn_deg=p.adopt_turn_deg)
+    if p.chain_m > 0:
+        pieces, chained = adopt_fragments(skel, pieces, bridge_m=p.chain_m,
+                                          max_turn_deg=p.adopt_turn_deg, fragment_tips=True)
+        alias.update(chained)
     for k, nodes, edges, rad, parent, attached in pieces:
         poly = skel.nodes[nodes]
         rad = np.asarray(rad, np.float64)

@@ -459,8 +459,8 @@ class Piece(NamedTuple):
 
 
 def adopt_fragments(skel: Skeleton, pieces: list[Piece], bridge_m: float = 0.15,
-                    max_turn_deg: float = 45.0, reach_m: float = 0.04, touch_m: float = 0.02
-                    ) -> tuple[list[Piece], dict[int, int]]:
+                    max_turn_deg: float = 45.0, reach_m: float = 0.04, touch_m: float = 0.02,
+                    fragment_tips: bool = False) -> tuple[list[Piece], dict[int, int]]:
     """Append each fragment (no base seen) to the cane whose tip it goes on from.
 
     Where the skeleton breaks a cane (occlusion, stereo noise, a crossing the walk turned
@@ -472,6 +472,10 @@ def adopt_fragments(skel: Skeleton, pieces: list[Piece], bridge_m: float = 0.15,
     fragment per tip, repeated so a cane can take a chain of them. Unlike `bridge_gaps`
     (free ends of the cane graph), this also joins ends that stop at a junction.
 
+    `fragment_tips`: join fragments to each other instead, a fragment's last node as its
+    tip (a cane broken twice above a hidden base is two fragments end to end; neither has
+    a tip of a cane to go on from). Run after the canes have taken theirs.
+
     Returns the pieces left and {adopted piece's trace index: its adopter's}, for the
     parents of laterals.
     """
@@ -482,10 +486,14 @@ def adopt_fragments(skel: Skeleton, pieces: list[Piece], bridge_m: float = 0.15,
     xyz = skel.nodes
     for _ in range(len(pieces)):
         live = [i for i in range(len(pieces)) if alive[i] and len(pieces[i].nodes) >= 2]
-        tips = [i for i in live if not pieces[i].fragment]
-        # fragments (either end) and laterals (by their base: one that leaves straight on
-        # from a cane's tip is that cane going on, not a side shoot of the cane it touches)
-        frags = [j for j in live if pieces[j].fragment or pieces[j].parent is not None]
+        if fragment_tips:
+            tips = [i for i in live if pieces[i].fragment]
+            frags = tips
+        else:
+            tips = [i for i in live if not pieces[i].fragment]
+            # fragments (either end) and laterals (by their base: one that leaves straight on
+            # from a cane's tip is that cane going on, not a side shoot of the cane it touches)
+            frags = [j for j in live if pieces[j].fragment or pieces[j].parent is not None]
         if not tips or not frags:
             break
         ends = np.array([xyz[pieces[j].nodes[s]] for j in frags for s in (0, -1)])
