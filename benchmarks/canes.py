@@ -36,7 +36,8 @@ same feature computed from the true canes: all of this vine's wood, and only the
 cloud shows (what a perfect cane model could measure) — the feature's ceiling.
 
 `--steps` adds, per row, the cane scores with each of the model's tracing steps
-(`adopt_fragments`, `duplicate_tracks`, `stubs`) on and off, on the same skeletons.
+(`adopt_fragments`, `duplicate_tracks`, `stubs`, fragments chained, `hidden_bases`) on and
+off, on the same skeletons.
 
 Files: `--work DIR` holds (or receives) synth.h5, masks.h5, clouds_<row>.h5 and
 skeletons_<row>.h5; files already there are reused (benchmarks/realistic.py --keep DIR
@@ -196,15 +197,19 @@ def true_cane_feature(truth: dict, points: np.ndarray, internode_m: float, rule)
     return pruned_cane_volume_m3(tc), pruned_cane_volume_m3(shown)
 
 
-# the cane model's tracing steps of 2026-12-22, each on and off (docs/canes.md); the
-# values turned on are the defaults
-_OFF = {"adopt_m": 0.0, "dup_share": 1.0, "stub_m": 0.0}
+# the cane model's tracing steps, each on and off (docs/canes.md): those of 2026-12-22, then
+# those of 2026-12-24; the values turned on are the defaults
+_NEW_OFF = {"chain_m": 0.0, "hidden_base_m": 0.0}
+_OFF = {"adopt_m": 0.0, "dup_share": 1.0, "stub_m": 0.0, **_NEW_OFF}
 STEP_VARIANTS = {"none": _OFF,
                  "adopt_fragments": {**_OFF, "adopt_m": 0.10},
                  "duplicate_tracks": {**_OFF, "dup_share": 0.3},
                  "stubs": {**_OFF, "stub_m": 0.2},
-                 "adopt_fragments + duplicate_tracks": {"stub_m": 0.0},
-                 "all three (the default)": {}}
+                 "adopt_fragments + duplicate_tracks": {**_NEW_OFF, "stub_m": 0.0},
+                 "the three of 2026-12-22": _NEW_OFF,
+                 "+ fragments chained": {"hidden_base_m": 0.0},
+                 "+ hidden bases": {"chain_m": 0.0},
+                 "all (the default)": {}}
 
 
 def step_ablation(work: Path, row: str) -> dict:
@@ -309,12 +314,13 @@ def main(argv=None) -> int:
                       f"{g['true canes, seen parts alone (oracle)']['r2_mean']:.3f} |")
     if a.steps:
         print("\n| row | tracing steps | cane P | cane R | cane F1 | length err (seen) | "
-              "length err (attached) |")
-        print("|" + " --- |" * 7)
+              "length err (attached) | cut recall | branching R |")
+        print("|" + " --- |" * 9)
         for r, v in res.items():
             for name, c in v["steps"].items():
                 print(f"| {r} | {name} | {c['precision']:.3f} | {c['recall']:.3f} | {c['f1']:.3f} | "
-                      f"{c['median_length_error']:.1%} | {c['median_length_error_attached']:.1%} |")
+                      f"{c['median_length_error']:.1%} | {c['median_length_error_attached']:.1%} | "
+                      f"{c['cut_recall']:.3f} | {c['junction_recall']:.3f} |")
     if a.json:
         Path(a.json).write_text(F.encode_json(res, strict=True, indent=1) + "\n")
     return 0

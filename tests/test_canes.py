@@ -302,6 +302,33 @@ def test_fragments_end_to_end_are_chained_into_one():
     assert len(CaneModel().run(vine(70.0), scan_id="v").canes) == 2
 
 
+def test_a_cane_whose_first_centimetres_are_hidden_starts_on_the_cordon():
+    """Three pieces above the right arm (axis z = 1.7, radius 2 cm), none joined to it: a
+    40 cm cane starting 6 cm above the wood's surface (its base hidden) is attached, its
+    base on the axis below; a 10 cm piece as near is not (too short to be told from a spike
+    of the wood), nor a 40 cm one starting 12 cm above; with hidden_base_m=0 all are
+    fragments."""
+    b = Builder()
+    ti = b.path(line([0.05, 0, 0.0], [0.05, 0, 1.7], 0.05), 0.03, F.CORDON, 1)
+    b.path(line([0.05, 0, 1.7], [-1.0, 0, 1.7]), 0.02, F.CORDON, 2, start=ti[-1])
+    b.path(line([0.05, 0, 1.7], [1.0, 0, 1.7]), 0.02, F.CORDON, 3, start=ti[-1])
+    up = np.array([0.0, -0.2, 1.0]) / np.linalg.norm([0.0, -0.2, 1.0])
+    starts = {"hidden": ([0.3, 0, 1.78], 0.40), "short": ([0.6, 0, 1.78], 0.10),
+              "far": ([0.8, 0, 1.84], 0.40)}
+    for k, (x0, length) in enumerate(starts.values()):
+        x0 = np.asarray(x0, float)
+        b.path(line(x0, x0 + length * up), 0.004, F.CANE, 10 + k)
+    sk = b.skeleton()
+    vc = CaneModel().run(sk, scan_id="v")
+    near = {name: min(vc.canes, key=lambda c: np.linalg.norm(c.polyline - x0, axis=1).min())
+            for name, (x0, _) in starts.items()}
+    assert near["hidden"].attached and near["hidden"].parent is None
+    assert np.linalg.norm(near["hidden"].base - [0.3, 0, 1.7]) < 0.02  # on the axis below
+    assert near["hidden"].length_m > 0.45
+    assert not near["short"].attached and not near["far"].attached
+    assert not any(c.attached for c in CaneModel(hidden_base_m=0.0).run(sk, scan_id="v").canes)
+
+
 def test_a_short_cane_ending_in_a_junction_is_a_stub_not_a_cane():
     """G rises 13 cm from the arm to where H crosses, and nothing goes on beyond H."""
     b, g = occluded_behind_a_crossing(tip=(0.3, -0.05, 1.82), beyond=False)

@@ -8,7 +8,10 @@
                      (`skeleton.canes.trace`, with the tracing steps)
     base_nodes       where canes start: cane nodes on or against the cordon
     trace_canes      walk each cane from its base, straight on through crossings and gaps
-                     (`skeleton.canes.trace`: pair_junctions, bridge_gaps, split_kinks)
+                     (`skeleton.canes.trace`: pair_junctions, bridge_gaps, split_kinks);
+                     fragments onto the canes they continue and onto each other
+                     (`adopt_fragments`)
+    hidden_bases     a fragment that starts close to the cordon starts on it
     cordon_axis      the cordon's axis without the bumps where canes join it
     base_on_axis     where a cane meets the cordon's axis
     silhouette_radius the cordon's radius at a base from its width in each camera's view
@@ -40,7 +43,7 @@ from skeleton.canes.trace import (Piece, adopt_fragments, bridge_gaps, branches,
 from skeleton.model import Skeleton
 
 __all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent", "trunk_top",
-           "stubs", "branches", "base_nodes", "cordon_axis", "base_on_axis", "trace_canes",
+           "stubs", "hidden_bases", "branches", "base_nodes", "cordon_axis", "base_on_axis", "trace_canes",
            "attribute", "point_views", "silhouette_radius", "model_inputs",
            "CONCORD_INTERNODE_M", "CONCORD_VINE_SPACING_M"]
 
@@ -296,6 +299,36 @@ def stubs(canes: list[Cane], tip_degree: np.ndarray, stub_m: float = 0.2) -> np.
 
 
 # ---- the wood's surface at a base -----------------------------------------------------------
+def hidden_bases(skel: Skeleton, pieces: list[Piece], near: cKDTree, cordon_r: np.ndarray,
+                 reach_m: float = 0.08, min_length_m: float = 0.15) -> list[Piece]:
+    """Fragments that start close to the cordon start on it: their base is hidden.
+
+    A cane's first centimetres are where canes crowd, cross and leave the wood together,
+    and where the cordon hides them from one camera or the other; the skeleton then starts
+    the cane a few centimetres out, as a fragment the other steps left unclaimed (no
+    cane's tip it goes on from, no fragment before it). One at least `min_length_m` long
+    (a shorter piece near the wood is as likely a spike of it) whose nearer end lies within
+    `reach_m` of the cordon's surface (`near`: the cordon's samples, `cordon_r` their
+    radii) is that cane: attached, base first (`base_on_axis` then carries it to the axis).
+    Run after `adopt_fragments`, so that a piece another cane goes on into stays that cane's.
+    """
+    out = list(pieces)
+    for i, pc in enumerate(pieces):
+        if not pc.fragment or len(pc.nodes) < 2:
+            continue
+        xyz = skel.nodes[pc.nodes]
+        if np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum() < min_length_m:
+            continue
+        d, j = near.query(xyz[[0, -1]])
+        gap = d - cordon_r[j]
+        if gap.min() > reach_m:
+            continue
+        if gap[1] < gap[0]:
+            pc = pc._replace(nodes=pc.nodes[::-1], edges=pc.edges[::-1], radius=pc.radius[::-1])
+        out[i] = pc._replace(attached=True)
+    return out
+
+
 def point_views(provenance: np.ndarray, poses: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """(camera index per point (N,), camera centres (C, 3)) of a clouds file's points, from
     their `provenance` (pair index, position, row, column) and the cloud's camera-to-world
@@ -403,7 +436,9 @@ class CaneModel:
     min_cane_m: traced pieces shorter than this are skeleton noise, not canes;
     adopt_m / adopt_turn_deg: a fragment within this of a cane's tip, leaving in its
     direction, is that cane going on (`adopt_fragments`);
-    chain_m: fragments end to end within this (the same turn) are one fragment (0: never).
+    chain_m: fragments end to end within this (the same turn) are one fragment (0: never);
+    hidden_base_m / hidden_min_m: a fragment at least hidden_min_m long whose nearer end
+    lies within hidden_base_m of the cordon's surface starts on it (`hidden_bases`; 0: never).
     """
 
     RANGES = {"internode_m": (0.02, 0.5), "vine_spacing_m": (0.5, 6.0),
@@ -414,7 +449,7 @@ class CaneModel:
               "bridge_m": (0.0, 0.5), "kink_deg": (10.0, 180.0), "max_diameter_m": (0.002, 0.1),
               "min_cane_m": (0.0, 0.5), "adopt_m": (0.0, 0.5), "adopt_turn_deg": (5.0, 120.0),
               "dup_m": (0.0, 0.1), "dup_share": (0.0, 1.0), "stub_m": (0.0, 1.0),
-              "chain_m": (0.0, 0.5)}
+              "chain_m": (0.0, 0.5), "hidden_base_m": (0.0, 0.3), "hidden_min_m": (0.0, 1.0)}
 
     def __init__(self, internode_m: float = CONCORD_INTERNODE_M,
                  vine_spacing_m: float = CONCORD_VINE_SPACING_M, cordon_radius_m: float = 0.009,
@@ -425,7 +460,8 @@ class CaneModel:
                  kink_deg: float = 60.0, max_diameter_m: float = 0.016,
                  min_cane_m: float = 0.04, adopt_m: float = 0.10, adopt_turn_deg: float = 45.0,
                  dup_m: float = 0.015, dup_share: float = 0.3, stub_m: float = 0.2,
-                 chain_m: float = 0.10):
+                 chain_m: float = 0.10, hidden_base_m: float = 0.08,
+                 hidden_min_m: float = 0.15):
         self.internode_m = internode_m
         self.vine_spacing_m = vine_spacing_m
         self.cordon_radius_m = cordon_radius_m
@@ -446,6 +482,8 @@ class CaneModel:
         self.dup_share = dup_share
         self.stub_m = stub_m
         self.chain_m = chain_m
+        self.hidden_base_m = hidden_base_m
+        self.hidden_min_m = hidden_min_m
         for k, (lo, hi) in self.RANGES.items():
             check_number("cane model", k, getattr(self, k), lo, hi)
 
@@ -532,6 +570,8 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str, views=None
         pieces, chained = adopt_fragments(skel, pieces, bridge_m=p.chain_m,
                                           max_turn_deg=p.adopt_turn_deg, fragment_tips=True)
         alias.update(chained)
+    if p.hidden_base_m > 0 and near is not None:
+        pieces = hidden_bases(skel, pieces, near, cordon_r, p.hidden_base_m, p.hidden_min_m)
     for k, nodes, edges, rad, parent, attached in pieces:
         poly = skel.nodes[nodes]
         rad = np.asarray(rad, np.float64)
