@@ -11,7 +11,7 @@
                      (`skeleton.canes.trace`: pair_junctions, bridge_gaps, split_kinks);
                      fragments onto the canes they continue and onto each other
                      (`adopt_fragments`)
-    hidden_bases     a fragment that starts close to the cordon starts on it
+    root_fragments   a fragment that ends on or starts close to the cordon starts on it
     cordon_axis      the cordon's axis without the bumps where canes join it
     base_on_axis     where a cane meets the cordon's axis
     silhouette_radius the cordon's radius at a base from its width in each camera's view
@@ -43,7 +43,7 @@ from skeleton.canes.trace import (Piece, adopt_fragments, bridge_gaps, branches,
 from skeleton.model import Skeleton
 
 __all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent", "trunk_top",
-           "stubs", "hidden_bases", "branches", "base_nodes", "cordon_axis", "base_on_axis", "trace_canes",
+           "stubs", "root_fragments", "branches", "base_nodes", "cordon_axis", "base_on_axis", "trace_canes",
            "attribute", "point_views", "silhouette_radius", "model_inputs",
            "CONCORD_INTERNODE_M", "CONCORD_VINE_SPACING_M"]
 
@@ -299,25 +299,28 @@ def stubs(canes: list[Cane], tip_degree: np.ndarray, stub_m: float = 0.2) -> np.
 
 
 # ---- the wood's surface at a base -----------------------------------------------------------
-def hidden_bases(skel: Skeleton, pieces: list[Piece], near: cKDTree, cordon_r: np.ndarray,
-                 reach_m: float = 0.08, min_length_m: float = 0.15) -> list[Piece]:
-    """Fragments that start close to the cordon start on it: their base is hidden.
+def root_fragments(skel: Skeleton, pieces: list[Piece], near: cKDTree, cordon_r: np.ndarray,
+                   reach_m: float, min_length_m: float = 0.0) -> list[Piece]:
+    """Fragments with an end within `reach_m` of the cordon's surface start there: attached,
+    that end first (`near`: the cordon's samples, `cordon_r` their radii; `base_on_axis`
+    then carries the base to the axis). Pieces shorter than `min_length_m` are left alone.
 
-    A cane's first centimetres are where canes crowd, cross and leave the wood together,
-    and where the cordon hides them from one camera or the other; the skeleton then starts
-    the cane a few centimetres out, as a fragment the other steps left unclaimed (no
-    cane's tip it goes on from, no fragment before it). One at least `min_length_m` long
-    (a shorter piece near the wood is as likely a spike of it) whose nearer end lies within
-    `reach_m` of the cordon's surface (`near`: the cordon's samples, `cordon_r` their
-    radii) is that cane: attached, base first (`base_on_axis` then carries it to the axis).
-    Run after `adopt_fragments`, so that a piece another cane goes on into stays that cane's.
+    Run twice. Before `adopt_fragments`, with `attach_m`: a piece split off at a kink, or
+    walked from a junction, may still end on the wood. After it, with `hidden_base_m` and
+    `hidden_min_m` (the hidden bases): a cane's first centimetres are where canes crowd,
+    cross and leave the wood together, and where the cordon hides them from one camera or
+    the other, so the skeleton starts the cane a few centimetres out, as a fragment no
+    other step claimed (no cane's tip it goes on from, no fragment before it); one long
+    enough to be a cane rather than a spike of the wood, whose nearer end is that close,
+    is that cane. After adoption, so that a piece another cane goes on into stays that
+    cane's.
     """
     out = list(pieces)
     for i, pc in enumerate(pieces):
         if not pc.fragment or len(pc.nodes) < 2:
             continue
         xyz = skel.nodes[pc.nodes]
-        if np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum() < min_length_m:
+        if min_length_m > 0 and np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum() < min_length_m:
             continue
         d, j = near.query(xyz[[0, -1]])
         gap = d - cordon_r[j]
@@ -438,7 +441,7 @@ class CaneModel:
     direction, is that cane going on (`adopt_fragments`);
     chain_m: fragments end to end within this (the same turn) are one fragment (0: never);
     hidden_base_m / hidden_min_m: a fragment at least hidden_min_m long whose nearer end
-    lies within hidden_base_m of the cordon's surface starts on it (`hidden_bases`; 0: never).
+    lies within hidden_base_m of the cordon's surface starts on it (`root_fragments`; 0: never).
     """
 
     RANGES = {"internode_m": (0.02, 0.5), "vine_spacing_m": (0.5, 6.0),
@@ -550,18 +553,9 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str, views=None
             pieces.append(Piece(k if j == 0 else None, nodes[a:b + 1], edges[a:b], rad[a:b],
                                 parent if j == 0 else None, attached and j == 0))
     if axis is not None:
-        for i, pc in enumerate(pieces):
-            if not pc.fragment:
-                continue
-            # a piece split off at a kink, or walked from a junction, may still end on the
-            # cordon: that end is its base
-            d, j = near.query(skel.nodes[[pc.nodes[0], pc.nodes[-1]]])
-            gap = d - cordon_r[j]
-            if min(gap) <= p.attach_m:
-                if gap[1] < gap[0]:
-                    pc = pc._replace(nodes=pc.nodes[::-1], edges=pc.edges[::-1],
-                                     radius=pc.radius[::-1])
-                pieces[i] = pc._replace(attached=True)
+        # a piece split off at a kink, or walked from a junction, may still end on the
+        # cordon: that end is its base
+        pieces = root_fragments(skel, pieces, near, cordon_r, p.attach_m)
     alias: dict[int, int] = {}
     if p.adopt_m > 0:
         pieces, alias = adopt_fragments(skel, pieces, bridge_m=p.adopt_m,
@@ -571,7 +565,8 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str, views=None
                                           max_turn_deg=p.adopt_turn_deg, fragment_tips=True)
         alias.update(chained)
     if p.hidden_base_m > 0 and near is not None:
-        pieces = hidden_bases(skel, pieces, near, cordon_r, p.hidden_base_m, p.hidden_min_m)
+        # a base hidden from the cameras
+        pieces = root_fragments(skel, pieces, near, cordon_r, p.hidden_base_m, p.hidden_min_m)
     for k, nodes, edges, rad, parent, attached in pieces:
         poly = skel.nodes[nodes]
         rad = np.asarray(rad, np.float64)
