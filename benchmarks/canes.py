@@ -36,8 +36,8 @@ same feature computed from the true canes: all of this vine's wood, and only the
 cloud shows (what a perfect cane model could measure) — the feature's ceiling.
 
 `--steps` adds, per row, the cane scores with each of the model's tracing steps
-(`adopt_fragments`, `duplicate_tracks`, `stubs`, fragments chained, hidden bases (`root_fragments`)) on and
-off, on the same skeletons.
+(`adopt_fragments`, `duplicate_tracks`, `stubs`, fragments chained, hidden bases
+(`root_fragments`)) on and off, on the same skeletons.
 
 Files: `--work DIR` holds (or receives) synth.h5, masks.h5, clouds_<row>.h5 and
 skeletons_<row>.h5; files already there are reused (benchmarks/realistic.py --keep DIR

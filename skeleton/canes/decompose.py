@@ -43,8 +43,8 @@ from skeleton.canes.trace import (Piece, adopt_fragments, bridge_gaps, branches,
 from skeleton.model import Skeleton
 
 __all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent", "trunk_top",
-           "stubs", "root_fragments", "branches", "base_nodes", "cordon_axis", "base_on_axis", "trace_canes",
-           "attribute", "point_views", "silhouette_radius", "model_inputs",
+           "stubs", "root_fragments", "branches", "base_nodes", "cordon_axis", "base_on_axis",
+           "trace_canes", "attribute", "point_views", "silhouette_radius", "model_inputs",
            "CONCORD_INTERNODE_M", "CONCORD_VINE_SPACING_M"]
 
 # Internode length of the default node (bud) count. The Oxford Companion to Wine (3rd ed.,
@@ -298,7 +298,6 @@ def stubs(canes: list[Cane], tip_degree: np.ndarray, stub_m: float = 0.2) -> np.
                      for c, d in zip(canes, tip_degree)], bool)
 
 
-# ---- the wood's surface at a base -----------------------------------------------------------
 def root_fragments(skel: Skeleton, pieces: list[Piece], near: cKDTree, cordon_r: np.ndarray,
                    reach_m: float, min_length_m: float = 0.0) -> list[Piece]:
     """Fragments with an end within `reach_m` of the cordon's surface start there: attached,
@@ -332,6 +331,7 @@ def root_fragments(skel: Skeleton, pieces: list[Piece], near: cKDTree, cordon_r:
     return out
 
 
+# ---- the wood's surface at a base -----------------------------------------------------------
 def point_views(provenance: np.ndarray, poses: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """(camera index per point (N,), camera centres (C, 3)) of a clouds file's points, from
     their `provenance` (pair index, position, row, column) and the cloud's camera-to-world
