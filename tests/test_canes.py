@@ -755,7 +755,7 @@ def test_trunk_top_is_the_fork_not_an_arm_rising_steeply_from_it():
     """The trunk forks 10 cm below the wire and each arm climbs to it at 63 degrees, steep
     enough to read as trunk: the highest trunk node is an arm's bend 11 cm from the fork;
     the trunk's top is the fork, where the trunk meets the arms below the cordon's height."""
-    from skeleton.canes.decompose import split_cordon, trunk_top
+    from skeleton.canes.decompose import TRUNK_WINDOW_M, cordon_height, split_cordon, trunk_top
 
     b = Builder()
     ti = b.path(line([0.05, 0, 0.0], [0.05, 0, 1.6], 0.05), 0.03, F.CORDON, 1)
@@ -765,9 +765,13 @@ def test_trunk_top_is_the_fork_not_an_arm_rising_steeply_from_it():
         b.path(line(bend, [sign * 1.0, 0, 1.7]), 0.02, F.CORDON, 2, start=bi[-1])
     sk = b.skeleton()
     trunk, arms = split_cordon(sk, np.full(len(sk.edges), F.CORDON, np.uint8))
-    highest = trunk_top(sk, trunk)  # without the arms: the highest trunk node
+    tn = np.unique(sk.edges[trunk])
+    tn = tn[np.abs(sk.nodes[tn, 0]) <= TRUNK_WINDOW_M]
+    highest = sk.nodes[tn[np.argmax(sk.nodes[tn, 2])]]  # the rule before: an arm's bend
     assert highest[2] == pytest.approx(1.7) and abs(highest[0] - 0.05) == pytest.approx(0.05)
-    assert np.allclose(trunk_top(sk, trunk, arms), [0.05, 0, 1.6])
+    z = cordon_height(sk, arms)
+    assert z == pytest.approx(1.7)
+    assert np.allclose(trunk_top(sk, trunk, arms, z), [0.05, 0, 1.6])
 
 
 def test_junction_matches_counts_both_ways():

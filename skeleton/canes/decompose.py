@@ -2,8 +2,9 @@
 
     edge_classes     cane or cordon per skeleton edge (the cloud's labels, else thickness)
     split_cordon     the cordon's edges into trunk (near-vertical) and arms (along the wire)
+    cordon_height    the cordon's height: its arms' median z
+    trunk_top        where the trunk forks into its arms (the vine's first branching)
     cordon_extent    this vine's cordon along the row: from its trunk to the vine boundary
-    trunk_top        where the trunk meets the cordon (the vine's first branching)
     branches         the cane edges as chains between junctions, tips and cordon contacts
                      (`skeleton.canes.trace`, with the tracing steps)
     base_nodes       where canes start: cane nodes on or against the cordon
@@ -34,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from vinedata import format as F
 from vinedata.errors import VineError
-from vinedata.geometry import edge_samples, points_at_arc
+from vinedata.geometry import arc_lengths, edge_samples, points_at_arc
 
 from skeleton.canes.model import (LEFT_NEIGHBOUR, RIGHT_NEIGHBOUR, THIS_VINE, Cane, VineCanes,
                                   cane_samples, check_number, surface_offset)
@@ -42,10 +43,10 @@ from skeleton.canes.trace import (Piece, adopt_fragments, bridge_gaps, branches,
                                   duplicate_tracks, pair_junctions, split_kinks, trace_canes)
 from skeleton.model import Skeleton
 
-__all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_extent", "trunk_top",
-           "stubs", "root_fragments", "branches", "base_nodes", "cordon_axis", "base_on_axis",
-           "trace_canes", "attribute", "point_views", "silhouette_radius", "model_inputs",
-           "CONCORD_INTERNODE_M", "CONCORD_VINE_SPACING_M"]
+__all__ = ["CaneError", "CaneModel", "edge_classes", "split_cordon", "cordon_height",
+           "cordon_extent", "trunk_top", "stubs", "root_fragments", "branches", "base_nodes",
+           "cordon_axis", "base_on_axis", "trace_canes", "attribute", "point_views",
+           "silhouette_radius", "model_inputs", "CONCORD_INTERNODE_M", "CONCORD_VINE_SPACING_M"]
 
 # Internode length of the default node (bud) count. The Oxford Companion to Wine (3rd ed.,
 # "internode") gives 50-150 mm for commercial cuttings, shorter on weak shoots; Concord
@@ -115,10 +116,18 @@ MIN_ARM = 0.3  # of the vine spacing: shorter arms than this are not seen in a t
 TRUNK_WINDOW_M = 0.4  # how far from the post (x = 0) this vine's trunk may stand
 
 
+def cordon_height(skel: Skeleton, arms: np.ndarray, step_m: float = 0.01) -> float:
+    """The cordon's height: the median z of its arms, sampled every `step_m` along them."""
+    if not arms.any():
+        raise CaneError("no cordon found (no thick, near-horizontal old wood in the skeleton)")
+    pts, _ = edge_samples(skel.nodes, skel.edges[arms], step_m, midpoints=True)
+    return float(np.median(pts[:, 2]))
+
+
 def cordon_extent(skel: Skeleton, arms: np.ndarray, top: np.ndarray | None, gap_m: float = 0.08,
                   vine_spacing_m: float = CONCORD_VINE_SPACING_M, step_m: float = 0.01
-                  ) -> tuple[float, float, float]:
-    """This vine's cordon along the row: (x_lo, x_hi, cordon z).
+                  ) -> tuple[float, float]:
+    """This vine's cordon along the row: (x_lo, x_hi); `arms` not empty (`cordon_height`).
 
     A neighbour's arm is a separate piece of wood along the same wire, so on each side of
     the trunk's top (`top`, from `trunk_top`; None when no trunk is seen: then x = 0, the
@@ -127,10 +136,7 @@ def cordon_extent(skel: Skeleton, arms: np.ndarray, top: np.ndarray | None, gap_
     (where the arms of two vines meet), among those beyond MIN_ARM spacings; with none
     there, the cordon ends half a spacing out.
     """
-    if not arms.any():
-        raise CaneError("no cordon found (no thick, near-horizontal old wood in the skeleton)")
     pts, _ = edge_samples(skel.nodes, skel.edges[arms], step_m, midpoints=True)
-    z = float(np.median(pts[:, 2]))
     x0 = float(top[0]) if top is not None else 0.0
     x = np.sort(pts[:, 0])
     half = 0.5 * vine_spacing_m
@@ -149,21 +155,20 @@ def cordon_extent(skel: Skeleton, arms: np.ndarray, top: np.ndarray | None, gap_
             return float(best)
         return float(x0 + sign * half)
 
-    return side(-1), side(1), z
+    return side(-1), side(1)
 
 
-def trunk_top(skel: Skeleton, trunk: np.ndarray, arms: np.ndarray | None = None,
-              fork_m: float = 0.2, step_m: float = 0.01) -> np.ndarray | None:
+def trunk_top(skel: Skeleton, trunk: np.ndarray, arms: np.ndarray, cordon_z: float,
+              fork_m: float = 0.2) -> np.ndarray | None:
     """Where this vine's trunk forks into its arms, within TRUNK_WINDOW_M of the post (the
     trunk stands beside it, at the frame's x = 0: steep old wood further out is a
     neighbour's arm bending or a mislabelled cane); None when no trunk is seen there.
 
     A trunk forks below the wire and its arms rise to it, so the steep first centimetres
     of an arm read as trunk: the highest trunk node lies up to 10 cm above and beside the
-    fork. With the arms given, the fork is the lowest trunk node within `fork_m` below the
-    cordon's height (the arms' median z) that an arm leaves or where the trunk itself
-    branches (three trunk edges: both arms steep at first); without one (or without
-    arms), the highest trunk node.
+    fork. The fork is the lowest trunk node within `fork_m` below the cordon's height
+    (`cordon_height`) that an arm leaves or where the trunk itself branches (three trunk
+    edges: both arms steep at first); without one, the highest trunk node.
     """
     if not trunk.any():
         return None
@@ -171,15 +176,13 @@ def trunk_top(skel: Skeleton, trunk: np.ndarray, arms: np.ndarray | None = None,
     tn = tn[np.abs(skel.nodes[tn, 0]) <= TRUNK_WINDOW_M]
     if not len(tn):
         return None
-    if arms is not None and arms.any():
-        pts, _ = edge_samples(skel.nodes, skel.edges[arms], step_m, midpoints=True)
-        z = float(np.median(pts[:, 2]))
-        branches = np.bincount(skel.edges[trunk].ravel(), minlength=len(skel.nodes)) >= 3
-        branches[skel.edges[arms].ravel()] = True
-        fork = tn[branches[tn] & (skel.nodes[tn, 2] >= z - fork_m) & (skel.nodes[tn, 2] <= z)]
-        if len(fork):
-            return skel.nodes[fork[np.argmin(skel.nodes[fork, 2])]].copy()
-    return skel.nodes[tn[np.argmax(skel.nodes[tn, 2])]].copy()
+    branches = np.bincount(skel.edges[trunk].ravel(), minlength=len(skel.nodes)) >= 3
+    branches[skel.edges[arms].ravel()] = True
+    z = skel.nodes[tn, 2]
+    fork = tn[branches[tn] & (z >= cordon_z - fork_m) & (z <= cordon_z)]
+    if len(fork):
+        return skel.nodes[fork[np.argmin(skel.nodes[fork, 2])]].copy()
+    return skel.nodes[tn[np.argmax(z)]].copy()
 
 
 # ---- step 5: bases ------------------------------------------------------------------------
@@ -319,7 +322,7 @@ def root_fragments(skel: Skeleton, pieces: list[Piece], near: cKDTree, cordon_r:
         if not pc.fragment or len(pc.nodes) < 2:
             continue
         xyz = skel.nodes[pc.nodes]
-        if min_length_m > 0 and np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum() < min_length_m:
+        if min_length_m > 0 and arc_lengths(xyz)[-1] < min_length_m:
             continue
         d, j = near.query(xyz[[0, -1]])
         gap = d - cordon_r[j]
@@ -515,8 +518,9 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str, views=None
         raise CaneError("a single cluster with no branching: no cordon with canes on it")
     ecls = edge_classes(skel, points, classes, cordon_radius_m=p.cordon_radius_m)
     trunk, arms = split_cordon(skel, ecls)
-    top = trunk_top(skel, trunk, arms)
-    lo, hi, z = cordon_extent(skel, arms, top, gap_m=p.gap_m, vine_spacing_m=p.vine_spacing_m)
+    z = cordon_height(skel, arms)
+    top = trunk_top(skel, trunk, arms, z)
+    lo, hi = cordon_extent(skel, arms, top, gap_m=p.gap_m, vine_spacing_m=p.vine_spacing_m)
     cane = ecls == F.CANE
     if not cane.any():
         raise CaneError("no cane edges in the skeleton")
@@ -564,7 +568,7 @@ def _run(p: CaneModel, skel: Skeleton, points, classes, scan_id: str, views=None
         pieces, chained = adopt_fragments(skel, pieces, bridge_m=p.chain_m,
                                           max_turn_deg=p.adopt_turn_deg, fragment_tips=True)
         alias.update(chained)
-    if p.hidden_base_m > 0 and near is not None:
+    if p.hidden_base_m > 0 and axis is not None:
         # a base hidden from the cameras
         pieces = root_fragments(skel, pieces, near, cordon_r, p.hidden_base_m, p.hidden_min_m)
     for k, nodes, edges, rad, parent, attached in pieces:
