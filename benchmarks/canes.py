@@ -25,7 +25,11 @@ base positions and of their surface offsets (`Cane.base_offset_m`); seconds per 
 on top of the skeleton. A second table: junction precision / recall (3 cm) against the
 observed true skeleton's junctions, of the skeleton graph's junctions (every crossing and
 contact of canes among them) and of the cane model's branchings (`VineCanes.branchings`:
-trunk top, cane bases, lateral bases), pooled over the scans.
+trunk top, cane bases, lateral bases), pooled over the scans. A third: what the median
+length error is made of — the matched canes by kind (attached to the cordon, laterals on a
+parent cane, fragments with neither), each kind's median length error, the signed median
+(negative: canes measured short) — and the branchings' recall by kind of true junction
+(`skeleton.canes.truth.junction_kinds`), with the number of true junctions of each kind.
 
 Vigor: the five-feature model against the same five plus an attributed-cane feature
 (`skeleton.canes.vigor.pruned_cane_volume_m3`: Σ π r² L over this vine's canes beyond the
@@ -299,6 +303,18 @@ def main(argv=None) -> int:
               f"{v['graph_junctions']} | {v['graph_junction_precision']:.3f} | "
               f"{v['graph_junction_recall']:.3f} | {c['n_branchings']} | "
               f"{c['junction_precision']:.3f} | {c['junction_recall']:.3f} |")
+    print("\n| row | matched canes: attached / laterals / fragments | length err: attached | "
+          "laterals | fragments | length bias (signed median) | junction recall: cane bases on "
+          "the old wood | lateral bases | forks of the old wood |")
+    print("|" + " --- |" * 9)
+    for r, v in res.items():
+        c = v["canes"]
+        jr = " | ".join(f"{c[f'junction_recall_{k}']:.3f} ({c[f'n_true_junctions_{k}']})"
+                        for k in ("cordon", "lateral", "old_wood"))
+        print(f"| {r}{' (oracle ablation)' if r == 'oracle' else ''} | "
+              f"{c['n_matched_attached']} / {c['n_matched_lateral']} / {c['n_matched_fragment']} | "
+              f"{c['median_length_error_attached']:.1%} | {c['median_length_error_lateral']:.1%} | "
+              f"{c['median_length_error_fragment']:.1%} | {c['median_length_bias']:+.1%} | {jr} |")
     if any(v.get("vigor") for v in res.values()):
         print("\n| row | vigor R² five | + attributed cane length: gain | length alone | "
               "+ true canes, all wood (oracle): gain | "

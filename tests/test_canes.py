@@ -19,7 +19,7 @@ from skeleton.canes import BalancedRule, CaneError, CaneModel, SpurRule, make_ru
 from skeleton.canes.decompose import edge_classes
 from skeleton.canes.io import open_canes, read_scan_canes, write_scan_canes
 from skeleton.canes.rules import KG_PER_LB, balanced_nodes
-from skeleton.canes.truth import cane_metrics, true_canes
+from skeleton.canes.truth import branching_metrics, cane_metrics, junction_kinds, true_canes
 from skeleton.canes.vigor import pruned_cane_length_m, pruned_cane_volume_m3
 from skeleton.model import Skeleton
 from vine.cli import main as vine
@@ -496,11 +496,47 @@ def test_against_truth_perfect_and_missing_one():
     assert lateral.base_offset_m == pytest.approx(0.0045)
     assert sorted(round(c.base_offset_m, 4) for c in tc.canes) == \
         sorted(round(c.base_offset_m, 4) for c in vc.canes) == [0.0045, 0.02, 0.02, 0.02, 0.02, 0.02]
+    # by kind: five canes on the cordon (A, B, C, E and the neighbour's N), one lateral (D)
+    assert (m.n_matched_attached, m.n_matched_lateral, m.n_matched_fragment) == (5, 1, 0)
+    assert m.median_length_error_lateral < 1e-9 and abs(m.median_length_bias) < 1e-9
+    assert np.isnan(m.median_length_error_fragment)
     import dataclasses
 
     fewer = dataclasses.replace(vc, canes=vc.canes[1:])
     m2 = cane_metrics(fewer, rule.apply(tc), seen)
     assert m2.precision == 1.0 and m2.recall == pytest.approx(5 / 6)
+    # a lateral cut off its parent and shortened is a fragment with that length error
+    d = next(c for c in vc.canes if c.parent is not None)
+    s_d = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(d.polyline, axis=0), axis=1))])
+    k = int(np.searchsorted(s_d, 0.8 * s_d[-1]))
+    short = dataclasses.replace(d, parent=None, attached=False, polyline=d.polyline[:k + 1],
+                                radius=d.radius[:k], edges=d.edges[:k])
+    m3 = cane_metrics(dataclasses.replace(vc, canes=[short if c is d else c for c in vc.canes]),
+                      rule.apply(tc), seen)
+    assert (m3.n_matched_attached, m3.n_matched_lateral, m3.n_matched_fragment) == (5, 0, 1)
+    assert m3.median_length_error_fragment == pytest.approx(1 - s_d[k] / s_d[-1], abs=1e-6)
+    assert m3.median_length_error_fragment > 0.1
+    assert m3.median_length_error_attached < 1e-9 and np.isnan(m3.median_length_error_lateral)
+
+
+def test_junctions_scored_by_kind():
+    from vinedata.geometry import edge_samples
+
+    b, _ = merged_vine(gap=False)
+    truth = b.truth()
+    pts = edge_samples(truth["nodes"], truth["edges"], 0.005)[0]  # every edge observed
+    from skeleton.evaluate.truth import true_junctions, truth_to_skeleton
+
+    tj = true_junctions(truth_to_skeleton(truth), pts)
+    kinds = junction_kinds(truth, tj)
+    # the trunk's fork; A, B, C, E and N leaving the arms; D leaving A, and the node B and C
+    # share where they cross (only cane wood meets there)
+    assert sorted(kinds) == ["cordon"] * 5 + ["lateral"] * 2 + ["old_wood"]
+    m = branching_metrics(CaneModel().run(b.skeleton(), scan_id="v"), truth, pts)
+    assert (m["n_true_junctions_cordon"], m["junction_true_matched_cordon"]) == (5, 5)
+    assert (m["n_true_junctions_old_wood"], m["junction_true_matched_old_wood"]) == (1, 1)
+    # D's base is a branching; the crossing, walked straight through, is not
+    assert (m["n_true_junctions_lateral"], m["junction_true_matched_lateral"]) == (2, 1)
 
 
 def test_pruned_volume_and_length_count_only_this_vines_cut_wood(vine_model):

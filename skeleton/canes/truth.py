@@ -11,8 +11,9 @@ and a cane tube whose `cane_id` an earlier tube already has is a lateral of that
   points around it, `skeleton.evaluate.samples.observed_edges`);
 - attribution accuracy: matched canes whose source vine is the true one;
 - length error: |L_pred - L_true| / L_true over matched canes, L_true the observed length
-  (what a camera can measure), and the same against the full true length; also over the
-  matched canes found attached to the cordon (the ones a rule cuts);
+  (what a camera can measure), and the same against the full true length; also by kind of
+  matched predicted cane: attached to the cordon (the ones a rule cuts), laterals (on a
+  parent cane), fragments (neither), with their counts, and the signed median (the bias);
 - diameter error: |d_pred - d_true| of the mean and of the base diameter (mm);
 - cut-point error: the same rule applied to the true canes; distance between the cut on a
   matched predicted cane and the cut on its true cane, where both have one;
@@ -20,7 +21,8 @@ and a cane tube whose `cane_id` an earlier tube already has is a lateral of that
   trunk's top, cane bases on the cordon, lateral bases) against the observed true
   skeleton's junctions, within 3 cm as `skeleton.evaluate.truth` scores a skeleton's
   junctions; pooled over scans from the counts `junction_*_matched`, `n_branchings`,
-  `n_true_junctions`.
+  `n_true_junctions`; recall also by kind of true junction (`junction_kinds`: a cane's base
+  on the cordon or trunk, a lateral's base on its cane, a fork of the old wood).
 """
 
 from __future__ import annotations
@@ -40,7 +42,10 @@ from skeleton.evaluate.samples import observed_edges
 from skeleton.model import Skeleton
 
 __all__ = ["true_canes", "match_canes", "CaneMetrics", "cane_metrics", "summarize_cane_metrics",
-           "score_canes", "rule_metrics", "branching_metrics"]
+           "score_canes", "rule_metrics", "branching_metrics", "junction_kinds", "JUNCTION_KINDS"]
+
+LENGTH_KINDS = ("attached", "lateral", "fragment")  # of a matched predicted cane
+JUNCTION_KINDS = ("cordon", "lateral", "old_wood")  # of a true junction
 
 
 def true_canes(truth: dict[str, np.ndarray], internode_m: float, points: np.ndarray | None = None,
@@ -131,6 +136,12 @@ class CaneMetrics:
     median_length_error: float  # relative, against the observed true length
     median_length_error_full: float  # relative, against the full true length
     median_length_error_attached: float  # observed length, canes attached to the cordon
+    median_length_error_lateral: float  # observed length, laterals (on a parent cane)
+    median_length_error_fragment: float  # observed length, canes neither attached nor laterals
+    median_length_bias: float  # signed (L_pred - L_seen) / L_seen, all matched canes
+    n_matched_attached: int
+    n_matched_lateral: int
+    n_matched_fragment: int
     median_diameter_error_mm: float
     median_base_diameter_error_mm: float
     base_diameter_rank_corr: float  # Spearman ρ, measured vs true base diameter, matched canes
@@ -162,14 +173,19 @@ def cane_metrics(pred: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray,
     f1 = 2 * prec * rec / (prec + rec) if n_m else 0.0
     nan = float("nan")
     if not pairs:
-        return CaneMetrics(n_p, n_t, 0, prec, rec, f1, nan, nan, nan, nan, nan, nan, nan, nan,
-                           nan, 0, nan, nan)
+        return CaneMetrics(n_p, n_t, 0, prec, rec, f1, nan, nan, nan, nan, nan, nan, nan, 0, 0, 0,
+                           nan, nan, nan, nan, nan, 0, nan, nan)
     attr = np.mean([P[p].source_vine == T[t].source_vine for p, t, _ in pairs])
-    len_err = [abs(P[p].length_m - seen_len[t]) / max(seen_len[t], 1e-9) for p, t, _ in pairs]
+    signed = np.array([(P[p].length_m - seen_len[t]) / max(seen_len[t], 1e-9) for p, t, _ in pairs])
+    len_err = np.abs(signed)
     len_full = [abs(P[p].length_m - T[t].length_m) / T[t].length_m for p, t, _ in pairs]
-    rooted = [i for i, (p, _, _) in enumerate(pairs) if P[p].attached and P[p].parent is None]
-    len_att = [len_err[i] for i in rooted]
-    rooted = [pairs[i][:2] for i in rooted]
+    kind = np.array([_length_kind(P[p]) for p, _, _ in pairs])
+    by_kind = {k: len_err[kind == k] for k in LENGTH_KINDS}
+
+    def med_of(v):
+        return float(np.median(v)) if len(v) else nan
+
+    rooted = [pairs[i][:2] for i in np.nonzero(kind == "attached")[0]]
     base_err = [float(np.linalg.norm(P[p].base - T[t].base)) * 1e3 for p, t in rooted]
     off_err = [abs(P[p].base_offset_m - T[t].base_offset_m) * 1e3 for p, t in rooted]
     d_err = [abs(P[p].mean_diameter_m - T[t].mean_diameter_m) * 1e3 for p, t, _ in pairs]
@@ -194,11 +210,17 @@ def cane_metrics(pred: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray,
             cut_err.append(float(np.linalg.norm(pc.position - tc.position)))
     return CaneMetrics(
         n_p, n_t, n_m, prec, rec, f1, float(attr), float(np.median(len_err)),
-        float(np.median(len_full)), float(np.median(len_att)) if len_att else nan,
+        float(np.median(len_full)), med_of(by_kind["attached"]), med_of(by_kind["lateral"]),
+        med_of(by_kind["fragment"]), float(np.median(signed)),
+        *(int(len(by_kind[k])) for k in LENGTH_KINDS),
         float(np.median(d_err)), float(np.median(b_err)), rank_corr,
         float(np.median(base_err)) if base_err else nan,
         float(np.median(off_err)) if off_err else nan, n_both, float(np.median(cut_err)) if cut_err else nan,
         n_both / n_tcut if n_tcut else nan)
+
+
+def _length_kind(c: Cane) -> str:
+    return "lateral" if c.parent is not None else ("attached" if c.attached else "fragment")
 
 
 def summarize_cane_metrics(rows: list[dict]) -> dict:
@@ -223,12 +245,21 @@ def summarize_cane_metrics(rows: list[dict]) -> dict:
                      if nb else float("nan"),
                      "junction_recall": sum(x["junction_true_matched"] for x in rows) / ntj
                      if ntj else float("nan")}
+        for k in JUNCTION_KINDS:
+            if all(f"n_true_junctions_{k}" in x for x in rows):
+                n = sum(x[f"n_true_junctions_{k}"] for x in rows)
+                junctions[f"n_true_junctions_{k}"] = n
+                junctions[f"junction_recall_{k}"] = (
+                    sum(x[f"junction_true_matched_{k}"] for x in rows) / n if n else float("nan"))
     return {"scans": len(rows), "n_pred": n_p, "n_true": n_t, "n_matched": n_m, **junctions,
             "precision": p, "recall": r, "f1": 2 * p * r / (p + r) if n_m else 0.0,
             "attribution_accuracy": float(np.nansum([x["attribution_accuracy"] * x["n_matched"]
                                                      for x in rows]) / max(n_m, 1)),
+            **{f"n_matched_{k}": sum(x.get(f"n_matched_{k}", 0) for x in rows)
+               for k in LENGTH_KINDS},
             **{k: med(k) for k in ("median_length_error", "median_length_error_full",
-                                    "median_length_error_attached",
+                                    "median_length_error_attached", "median_length_error_lateral",
+                                    "median_length_error_fragment", "median_length_bias",
                                     "median_diameter_error_mm", "median_base_diameter_error_mm",
                                     "base_diameter_rank_corr", "median_base_error_mm",
                                     "median_base_offset_error_mm",
@@ -269,10 +300,35 @@ def branching_metrics(vc: VineCanes, truth: dict[str, np.ndarray], points: np.nd
     pred = vc.branchings()
     tj = true_junctions(truth_to_skeleton(truth), points)
     n_p, n_t = junction_matches(pred, tj, tol_m)
-    return {"n_branchings": len(pred), "n_true_junctions": len(tj),
-            "junction_pred_matched": n_p, "junction_true_matched": n_t,
-            "junction_precision": n_p / len(pred) if len(pred) else float("nan"),
-            "junction_recall": n_t / len(tj) if len(tj) else float("nan")}
+    out = {"n_branchings": len(pred), "n_true_junctions": len(tj),
+           "junction_pred_matched": n_p, "junction_true_matched": n_t,
+           "junction_precision": n_p / len(pred) if len(pred) else float("nan"),
+           "junction_recall": n_t / len(tj) if len(tj) else float("nan")}
+    kinds = junction_kinds(truth, tj)
+    for k in JUNCTION_KINDS:
+        sel = tj[kinds == k]
+        out[f"n_true_junctions_{k}"] = len(sel)
+        out[f"junction_true_matched_{k}"] = junction_matches(pred, sel, tol_m)[1]
+    return out
+
+
+def junction_kinds(truth: dict[str, np.ndarray], junctions: np.ndarray) -> np.ndarray:
+    """The kind of each true junction (k, 3), from the true edges meeting at its node:
+    "cordon" where a one-year cane leaves the old wood (cordon, trunk or an older cane),
+    "lateral" where only one-year cane edges meet (a lateral on its cane), "old_wood" where
+    no one-year cane does (the trunk's fork into the arms)."""
+    nodes, edges = truth["nodes"], truth["edges"].reshape(-1, 2)
+    junctions = np.asarray(junctions, np.float64).reshape(-1, 3)
+    if len(junctions) == 0:
+        return np.zeros(0, dtype="<U8")
+    young = (truth["edge_class"] == F.CANE) & (truth["cane_age"] == 1)
+    deg_young = np.bincount(edges[young].ravel(), minlength=len(nodes))
+    deg = np.bincount(edges.ravel(), minlength=len(nodes))
+    # the edges of every node at the junction's position (a node may be repeated there)
+    at = cKDTree(nodes).query_ball_point(junctions, r=1e-6)
+    n_young = np.array([deg_young[i].sum() for i in at])
+    n_all = np.array([deg[i].sum() for i in at])
+    return np.where(n_young == 0, "old_wood", np.where(n_young == n_all, "lateral", "cordon"))
 
 
 def rule_metrics(vc: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray, rule,
