@@ -235,6 +235,11 @@ def test_synthetic_pipeline_end_to_end(tmp_path):
     assert r["n_vines"] == 6 and len(r["figures"]) == 2
     assert r["ceiling"]["features"][0] == "true_cane_volume_m3"
     assert np.isfinite(r["ceiling"]["models"][CEILING]["rmse_mean"])
+    # the weight's own parts: before the scale's noise (3 % + 20 g) it is nearly exact
+    from skeleton.vigor.report import ORACLE_WEIGHT_PARTS
+
+    parts = [r["ceiling"]["models"][k] for k in ORACLE_WEIGHT_PARTS]
+    assert parts[1]["rmse_mean"] < 0.15 and parts[1]["rmse_mean"] <= parts[0]["rmse_mean"] + 0.05
     means = r["sources"]["truth"]["feature_mean"]
     assert means["cane_voxels"] > 100 and means["cordon_voxels"] > 50
     assert 0.5 < means["skeleton_length_m"] < 200 and means["cane_pixels"] > 1000

@@ -21,6 +21,12 @@ from skeleton.vigor.features import (FEATURE_LABELS, FEATURES, OURS, TRUE_FEATUR
 from skeleton.vigor.model import SplitScores, VigorModel, drop_one, evaluate_splits, splitter
 
 CEILING = "ceiling: true features"
+# Oracle rows of the ceiling on synthetic field weights (vinedata.synth.weights): the vine's
+# whole one-year wood at its own density (what the density spread leaves of volume), and
+# the mass the crew weighed before the scale's noise (what pruning and misassigned canes
+# leave of it); the rest of the gap to R² 1 is the scale.
+ORACLE_WEIGHT_PARTS = {"true cane mass alone (own density)": "true_cane_mass_kg",
+                       "weighed mass before scale noise": "pruned_mass_kg"}
 
 
 # Below this many vines in a test split the split's R² is noise: with 2-3 test vines of
@@ -183,10 +189,14 @@ def vigor_report(dataset: str | os.PathLike, clouds: str | os.PathLike,
 
     with VineFile(dataset) as ds:
         synthetic = all(ds.scan(s).has_truth for s in common)
+        # what the weight is made of, as the generator recorded it (field weights)
+        made_of = {name: np.array([ds.scan(s).attrs.get(key, np.nan) for s in common], float)
+                   for name, key in ORACLE_WEIGHT_PARTS.items()} if synthetic else {}
     if synthetic:
         Xt = true_feature_table(dataset, common)
-        c = evaluate_splits({CEILING: Xt, "true cane volume alone": Xt[:, :1]}, y,
-                            folds, test_size, seed)
+        c = evaluate_splits({CEILING: Xt, "true cane volume alone": Xt[:, :1],
+                             **{k: v[:, None] for k, v in made_of.items()
+                                if np.isfinite(v).all()}}, y, folds, test_size, seed)
         report["ceiling"] = {"features": list(TRUE_FEATURES),
                              "models": {k: v.summary() for k, v in c.items()}}
     return report
