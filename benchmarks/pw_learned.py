@@ -3,7 +3,7 @@
 
     .venv/bin/python benchmarks/pw_learned.py [--work DIR] [--scans 520] [--seed 1700]
         [--preset test] [--weights field] [--workers 2] [--folds 5]
-        [--configs pointnet,viewcnn] [--points 1024] [--json OUT.json]
+        [--configs pointnet,viewcnn] [--points 1024] [--view-block PX] [--json OUT.json]
 
 Stages (each a `vine` command, run in this process; a file already in `--work` is reused,
 so an interrupted build resumes at the stage it stopped in):
@@ -36,7 +36,7 @@ from realistic import vine  # noqa: E402
 
 
 def build(work: Path, scans: int, seed: int, preset: str, weights: str, workers: int,
-          points: int) -> tuple[Path, dict]:
+          points: int, view_block: int = 8) -> tuple[Path, dict]:
     """The training set's files in `work`, reusing any already there; seconds per stage."""
     f = {k: work / f"{k}.h5" for k in ("synth", "masks", "clouds", "skeletons", "export")}
     stages = [
@@ -50,7 +50,7 @@ def build(work: Path, scans: int, seed: int, preset: str, weights: str, workers:
                        "--workers", workers, "--overwrite"]),
         ("export", ["data", "export-pw", f["synth"], f["clouds"], f["export"], "--skeletons",
                     f["skeletons"], "--masks", f["masks"], "--points", points,
-                    "--workers", workers, "--overwrite"]),
+                    "--view-block", view_block, "--workers", workers, "--overwrite"]),
     ]
     out = {"synth": "synth", "predict": "masks", "clouds": "clouds", "skeletons": "skeletons",
            "export": "export"}
@@ -75,6 +75,9 @@ def main(argv=None) -> int:
     ap.add_argument("--weights", default="field", choices=["field", "volume"])
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--points", type=int, default=1024)
+    ap.add_argument("--view-block", type=int, default=None,
+                    help="export-pw --view-block (default: 8 px at test, 24 at small: the same "
+                         "26x22 cells per view)")
     ap.add_argument("--folds", type=int, default=5)
     ap.add_argument("--configs", default="pointnet,viewcnn")
     ap.add_argument("--trainer-arg", action="append", default=[],
@@ -83,8 +86,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
+    block = args.view_block or {"small": 24, "full": 96}.get(args.preset, 8)
     export, seconds = build(work, args.scans, args.seed, args.preset, args.weights,
-                            args.workers, args.points)
+                            args.workers, args.points, block)
     t0 = time.perf_counter()
     doc = json.loads(vine("vigor", "compare", export, "--configs", args.configs, "--folds",
                           args.folds, "--work", work / "fits", "--out", work / "figures",
