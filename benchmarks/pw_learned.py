@@ -76,8 +76,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--points", type=int, default=1024)
     ap.add_argument("--view-block", type=int, default=None,
-                    help="export-pw --view-block (default: 8 px at test, 24 at small: the same "
-                         "26x22 cells per view)")
+                    help="export-pw --view-block (default: 8 px scaled with the preset's image "
+                         "width, 24 at small, 96 at full: the same 26x22 cells per view)")
     ap.add_argument("--folds", type=int, default=5)
     ap.add_argument("--configs", default="pointnet,viewcnn")
     ap.add_argument("--trainer-arg", action="append", default=[],
@@ -86,7 +86,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
-    block = args.view_block or {"small": 24, "full": 96}.get(args.preset, 8)
+    if args.view_block is None:  # the `test` preset's 8 px cells, scaled with the image width
+        from vinedata.synth import preset_params
+
+        block = round(8 * preset_params(args.preset)["width"] / preset_params("test")["width"])
+    else:
+        block = args.view_block
     export, seconds = build(work, args.scans, args.seed, args.preset, args.weights,
                             args.workers, args.points, block)
     t0 = time.perf_counter()

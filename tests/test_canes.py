@@ -505,6 +505,11 @@ def test_against_truth_perfect_and_missing_one():
     fewer = dataclasses.replace(vc, canes=vc.canes[1:])
     m2 = cane_metrics(fewer, rule.apply(tc), seen)
     assert m2.precision == 1.0 and m2.recall == pytest.approx(5 / 6)
+    # no canes at all: nothing matched, counts 0, every error NaN
+    m0 = cane_metrics(dataclasses.replace(vc, canes=[]), rule.apply(tc), seen)
+    assert (m0.n_pred, m0.n_true, m0.n_matched, m0.n_cut_pairs, m0.recall, m0.f1) == (0, 6, 0, 0, 0.0, 0.0)
+    assert (m0.n_matched_attached, m0.n_matched_lateral, m0.n_matched_fragment) == (0, 0, 0)
+    assert np.isnan(m0.median_length_error) and np.isnan(m0.median_length_bias)
     # a lateral cut off its parent and shortened is a fragment with that length error
     d = next(c for c in vc.canes if c.parent is not None)
     s_d = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(d.polyline, axis=0), axis=1))])

@@ -21,6 +21,7 @@ SCHEMA_VERSION = 2  # 2: canes carry base_offset_m (nodes and cuts from the wood
 # source vine codes: the dataset's truth `vine_offset` convention
 THIS_VINE, LEFT_NEIGHBOUR, RIGHT_NEIGHBOUR = 0, -1, 1
 SOURCE_NAMES = {THIS_VINE: "this", LEFT_NEIGHBOUR: "left", RIGHT_NEIGHBOUR: "right"}
+CANE_KINDS = ("attached", "lateral", "fragment")  # `Cane.kind`
 
 
 def check_number(what: str, name: str, value, lo: float, hi: float, integer: bool = False) -> None:
@@ -56,6 +57,11 @@ class Cane:
     # Nodes are counted, and cuts placed, from the surface: a cut 1 cm "above the base"
     # measured from the axis would lie inside a 2.4-6 cm cordon
     base_offset_m: float = 0.0
+
+    @property
+    def kind(self) -> str:
+        """"lateral" (on a parent cane), "attached" (on the cordon) or "fragment" (no base seen)."""
+        return "lateral" if self.parent is not None else ("attached" if self.attached else "fragment")
 
     @property
     def base(self) -> np.ndarray:

@@ -27,7 +27,7 @@ and a cane tube whose `cane_id` an earlier tube already has is a lateral of that
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -36,7 +36,7 @@ from scipy.stats import spearmanr
 from vinedata import format as F
 from vinedata.geometry import edge_samples, sample_segments
 
-from skeleton.canes.model import Cane, VineCanes, cane_samples, surface_offset
+from skeleton.canes.model import CANE_KINDS, Cane, VineCanes, cane_samples, surface_offset
 from skeleton.canes.trace import overlap_counts
 from skeleton.evaluate.samples import observed_edges
 from skeleton.model import Skeleton
@@ -44,7 +44,6 @@ from skeleton.model import Skeleton
 __all__ = ["true_canes", "match_canes", "CaneMetrics", "cane_metrics", "summarize_cane_metrics",
            "score_canes", "rule_metrics", "branching_metrics", "junction_kinds", "JUNCTION_KINDS"]
 
-LENGTH_KINDS = ("attached", "lateral", "fragment")  # of a matched predicted cane
 JUNCTION_KINDS = ("cordon", "lateral", "old_wood")  # of a true junction
 
 
@@ -173,14 +172,15 @@ def cane_metrics(pred: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray,
     f1 = 2 * prec * rec / (prec + rec) if n_m else 0.0
     nan = float("nan")
     if not pairs:
-        return CaneMetrics(n_p, n_t, 0, prec, rec, f1, nan, nan, nan, nan, nan, nan, nan, 0, 0, 0,
-                           nan, nan, nan, nan, nan, 0, nan, nan)
+        # nothing matched: no errors to give (NaN), no matched canes or cut pairs to count (0)
+        return CaneMetrics(**{f.name: 0 if f.type == "int" else nan for f in fields(CaneMetrics)}
+                           | dict(n_pred=n_p, n_true=n_t, precision=prec, recall=rec, f1=f1))
     attr = np.mean([P[p].source_vine == T[t].source_vine for p, t, _ in pairs])
     signed = np.array([(P[p].length_m - seen_len[t]) / max(seen_len[t], 1e-9) for p, t, _ in pairs])
     len_err = np.abs(signed)
     len_full = [abs(P[p].length_m - T[t].length_m) / T[t].length_m for p, t, _ in pairs]
-    kind = np.array([_length_kind(P[p]) for p, _, _ in pairs])
-    by_kind = {k: len_err[kind == k] for k in LENGTH_KINDS}
+    kind = np.array([P[p].kind for p, _, _ in pairs])
+    by_kind = {k: len_err[kind == k] for k in CANE_KINDS}
 
     def med_of(v):
         return float(np.median(v)) if len(v) else nan
@@ -212,15 +212,11 @@ def cane_metrics(pred: VineCanes, truth_canes: VineCanes, seen_len: np.ndarray,
         n_p, n_t, n_m, prec, rec, f1, float(attr), float(np.median(len_err)),
         float(np.median(len_full)), med_of(by_kind["attached"]), med_of(by_kind["lateral"]),
         med_of(by_kind["fragment"]), float(np.median(signed)),
-        *(int(len(by_kind[k])) for k in LENGTH_KINDS),
+        *(int(len(by_kind[k])) for k in CANE_KINDS),
         float(np.median(d_err)), float(np.median(b_err)), rank_corr,
         float(np.median(base_err)) if base_err else nan,
         float(np.median(off_err)) if off_err else nan, n_both, float(np.median(cut_err)) if cut_err else nan,
         n_both / n_tcut if n_tcut else nan)
-
-
-def _length_kind(c: Cane) -> str:
-    return "lateral" if c.parent is not None else ("attached" if c.attached else "fragment")
 
 
 def summarize_cane_metrics(rows: list[dict]) -> dict:
@@ -255,8 +251,7 @@ def summarize_cane_metrics(rows: list[dict]) -> dict:
             "precision": p, "recall": r, "f1": 2 * p * r / (p + r) if n_m else 0.0,
             "attribution_accuracy": float(np.nansum([x["attribution_accuracy"] * x["n_matched"]
                                                      for x in rows]) / max(n_m, 1)),
-            **{f"n_matched_{k}": sum(x.get(f"n_matched_{k}", 0) for x in rows)
-               for k in LENGTH_KINDS},
+            **{f"n_matched_{k}": sum(x[f"n_matched_{k}"] for x in rows) for k in CANE_KINDS},
             **{k: med(k) for k in ("median_length_error", "median_length_error_full",
                                     "median_length_error_attached", "median_length_error_lateral",
                                     "median_length_error_fragment", "median_length_bias",
@@ -295,20 +290,20 @@ def branching_metrics(vc: VineCanes, truth: dict[str, np.ndarray], points: np.nd
                       tol_m: float = 0.03) -> dict:
     """Junction precision and recall of a cane model's branchings against the true skeleton
     junctions the cloud shows, with the counts they come from."""
-    from skeleton.evaluate.truth import junction_matches, true_junctions, truth_to_skeleton
+    from skeleton.evaluate.truth import junction_hits, true_junctions, truth_to_skeleton
 
     pred = vc.branchings()
     tj = true_junctions(truth_to_skeleton(truth), points)
-    n_p, n_t = junction_matches(pred, tj, tol_m)
+    pred_hit, true_hit = junction_hits(pred, tj, tol_m)
+    n_p, n_t = int(pred_hit.sum()), int(true_hit.sum())
     out = {"n_branchings": len(pred), "n_true_junctions": len(tj),
            "junction_pred_matched": n_p, "junction_true_matched": n_t,
            "junction_precision": n_p / len(pred) if len(pred) else float("nan"),
            "junction_recall": n_t / len(tj) if len(tj) else float("nan")}
     kinds = junction_kinds(truth, tj)
     for k in JUNCTION_KINDS:
-        sel = tj[kinds == k]
-        out[f"n_true_junctions_{k}"] = len(sel)
-        out[f"junction_true_matched_{k}"] = junction_matches(pred, sel, tol_m)[1]
+        out[f"n_true_junctions_{k}"] = int(np.sum(kinds == k))
+        out[f"junction_true_matched_{k}"] = int(np.sum(true_hit[kinds == k]))
     return out
 
 

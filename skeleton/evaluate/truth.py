@@ -38,7 +38,7 @@ from skeleton.evaluate.samples import compare, f1_score, match_samples, observed
 from skeleton.model import Skeleton
 
 __all__ = ["truth_to_skeleton", "precision_recall", "radius_relative_curve", "graph_junctions",
-           "true_junctions", "junction_matches", "junction_recall", "junction_precision",
+           "true_junctions", "junction_hits", "junction_matches", "junction_recall", "junction_precision",
            "radius_bias_by_class", "rigid_offset", "apply_rigid", "GTMetrics",
            "ground_truth_metrics"]
 
@@ -81,17 +81,25 @@ def graph_junctions(skel: Skeleton) -> np.ndarray:
     return skel.nodes[deg >= 3]
 
 
+def junction_hits(pred_pts: np.ndarray, true_pts: np.ndarray, tol_m: float = 0.03
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Per predicted junction, whether a true one lies within tol_m; per true junction,
+    whether a predicted one does (bool arrays), for points (k, 3)."""
+    pred_pts = np.asarray(pred_pts, np.float64).reshape(-1, 3)
+    true_pts = np.asarray(true_pts, np.float64).reshape(-1, 3)
+    if len(pred_pts) == 0 or len(true_pts) == 0:
+        return np.zeros(len(pred_pts), bool), np.zeros(len(true_pts), bool)
+    dp, _ = cKDTree(true_pts).query(pred_pts, k=1)
+    dt, _ = cKDTree(pred_pts).query(true_pts, k=1)
+    return dp <= tol_m, dt <= tol_m
+
+
 def junction_matches(pred_pts: np.ndarray, true_pts: np.ndarray, tol_m: float = 0.03
                      ) -> tuple[int, int]:
     """(predicted junctions with a true one within tol_m, true junctions with a predicted one
     within tol_m): the counts behind junction precision and recall, for points (k, 3)."""
-    pred_pts = np.asarray(pred_pts, np.float64).reshape(-1, 3)
-    true_pts = np.asarray(true_pts, np.float64).reshape(-1, 3)
-    if len(pred_pts) == 0 or len(true_pts) == 0:
-        return 0, 0
-    dp, _ = cKDTree(true_pts).query(pred_pts, k=1)
-    dt, _ = cKDTree(pred_pts).query(true_pts, k=1)
-    return int(np.sum(dp <= tol_m)), int(np.sum(dt <= tol_m))
+    pred_hit, true_hit = junction_hits(pred_pts, true_pts, tol_m)
+    return int(pred_hit.sum()), int(true_hit.sum())
 
 
 def junction_recall(pred: Skeleton, truth: Skeleton, tol_m: float = 0.03,
