@@ -303,6 +303,8 @@ def main(argv=None) -> int:
               f"{v['graph_junctions']} | {v['graph_junction_precision']:.3f} | "
               f"{v['graph_junction_recall']:.3f} | {c['n_branchings']} | "
               f"{c['junction_precision']:.3f} | {c['junction_recall']:.3f} |")
+    from skeleton.canes.truth import JUNCTION_KINDS
+
     print("\n| row | matched canes: attached / laterals / fragments | length err: attached | "
           "laterals | fragments | length bias (signed median) | junction recall: cane bases on "
           "the old wood | lateral bases | forks of the old wood |")
@@ -310,7 +312,7 @@ def main(argv=None) -> int:
     for r, v in res.items():
         c = v["canes"]
         jr = " | ".join(f"{c[f'junction_recall_{k}']:.3f} ({c[f'n_true_junctions_{k}']})"
-                        for k in ("cordon", "lateral", "old_wood"))
+                        for k in JUNCTION_KINDS)
         print(f"| {r}{' (oracle ablation)' if r == 'oracle' else ''} | "
               f"{c['n_matched_attached']} / {c['n_matched_lateral']} / {c['n_matched_fragment']} | "
               f"{c['median_length_error_attached']:.1%} | {c['median_length_error_lateral']:.1%} | "
