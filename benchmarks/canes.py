@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/canes.py [--work DIR] [--preset small] [--scans 12]
         [--seed 4242] [--rows realistic,depth,oracle] [--folds 100] [--workers 2]
-        [--steps] [--json OUT.json]
+        [--steps] [--model JSON] [--json OUT.json]
 
 Rows (what the clouds and skeletons were built from, as in benchmarks/realistic.py):
 
@@ -43,6 +43,9 @@ cloud shows (what a perfect cane model could measure) — the feature's ceiling.
 (`adopt_fragments`, `duplicate_tracks`, `stubs`, fragments chained, hidden bases
 (`root_fragments`)) on and off, on the same skeletons.
 
+`--model '{"max_diameter_m": 0.03}'` scores a `CaneModel` with those parameters instead of its
+defaults (every row and `--steps`; the parameters go into the JSON).
+
 Files: `--work DIR` holds (or receives) synth.h5, masks.h5, clouds_<row>.h5 and
 skeletons_<row>.h5; files already there are reused (benchmarks/realistic.py --keep DIR
 writes the same names).
@@ -69,7 +72,8 @@ from vinedata import format as F  # noqa: E402
 ROWS = {r: REALISTIC_ROWS[r] for r in ("realistic", "depth", "oracle")}
 
 
-def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
+def run_row(work: Path, row: str, folds: int, seed: int, workers: int,
+            model_params: dict | None = None) -> dict:
     from skeleton.canes import BalancedRule, CaneModel, SpurRule
     from skeleton.canes.decompose import model_inputs
     from skeleton.canes.truth import rule_metrics, score_canes, summarize_cane_metrics, true_canes
@@ -89,7 +93,7 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
     y = table.y
     pred = evaluate_splits(table.X, y, folds, 0.3, seed).oof_mean if folds else np.full(len(y), np.nan)
     predicted = dict(zip(table.scan_ids, pred))
-    model = CaneModel()
+    model = CaneModel(**(model_params or {}))
     spur, balanced, by_length = SpurRule(), BalancedRule(rank="diameter"), BalancedRule(rank="length")
     spur_rows, bal_rows, len_rows, cross_rows, aligned_rows, feat = [], [], [], [], [], {}
     graph_counts = []
@@ -117,7 +121,7 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int) -> dict:
                 len_rows.append(rule_metrics(vc, tc, seen, by_length, pw))
                 cross_rows.append(rule_metrics(vc, tc, seen, by_length, pw, truth_rule=balanced))
     g = np.sum(graph_counts, axis=0) if graph_counts else np.zeros(4)
-    out = {"row": row, "scans": len(spur_rows),
+    out = {"row": row, "scans": len(spur_rows), "model_params": dict(model_params or {}),
            "graph_junction_precision": g[0] / g[1] if g[1] else float("nan"),
            "graph_junction_recall": g[2] / g[3] if g[3] else float("nan"),
            "graph_junctions": int(g[1]),
@@ -216,7 +220,7 @@ STEP_VARIANTS = {"none": _OFF,
                  "all (the default)": {}}
 
 
-def step_ablation(work: Path, row: str) -> dict:
+def step_ablation(work: Path, row: str, model_params: dict | None = None) -> dict:
     """Cane instance scores of the model with each tracing step on and off, on one row."""
     from skeleton.canes import CaneModel
     from skeleton.canes.decompose import model_inputs
@@ -233,8 +237,31 @@ def step_ablation(work: Path, row: str) -> dict:
             inputs.append((sid, load_batch_skeleton(skels, sid, "graph"), pts, cls,
                            vf.scan(sid).truth_skeleton(), views))
     return {name: summarize_cane_metrics([
-        score_canes(sk, pts, cls, truth, CaneModel(**kw), scan_id=sid, views=views)[0]
+        score_canes(sk, pts, cls, truth, CaneModel(**{**(model_params or {}), **kw}), scan_id=sid,
+                    views=views)[0]
         for sid, sk, pts, cls, truth, views in inputs]) for name, kw in STEP_VARIANTS.items()}
+
+
+def parse_model(ap: argparse.ArgumentParser, text: str) -> dict:
+    """`--model`'s JSON object of `CaneModel` parameters, checked by building the model."""
+    import json
+
+    from skeleton.canes import CaneModel
+    from vinedata.errors import VineError
+
+    try:
+        params = json.loads(text)
+    except json.JSONDecodeError as e:
+        ap.error(f"--model is not JSON ({e})")
+    if not isinstance(params, dict):
+        ap.error(f"--model must be a JSON object of CaneModel parameters, got {text!r}")
+    try:
+        CaneModel(**params)
+    except TypeError as e:
+        ap.error(f"--model: {e}")
+    except VineError as e:
+        ap.error(f"--model: {e}")
+    return params
 
 
 def main(argv=None) -> int:
@@ -248,9 +275,13 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--steps", action="store_true",
                     help="also score the cane model with each tracing step on and off")
+    ap.add_argument("--model", default="{}",
+                    help="JSON of CaneModel parameters scored instead of its defaults, e.g. "
+                         "'{\"max_diameter_m\": 0.03}'")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     rows = parse_rows(ap, a.rows, ROWS)
+    model_params = parse_model(ap, a.model)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(a.work) if a.work else Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
@@ -260,15 +291,18 @@ def main(argv=None) -> int:
         for r in rows:
             row_files(r, ROWS[r], dataset, masks, work, a.workers, reuse=True)
         print(f"inputs ready in {time.perf_counter() - t0:.0f} s ({work})", file=sys.stderr)
-        res = {r: run_row(work, r, a.folds, a.seed, a.workers) for r in rows}
+        res = {r: run_row(work, r, a.folds, a.seed, a.workers, model_params) for r in rows}
         if a.steps:
             for r in rows:
-                res[r]["steps"] = step_ablation(work, r)
+                res[r]["steps"] = step_ablation(work, r, model_params)
     head = ("| row | scans | cane P | cane R | cane F1 | cane F1 aligned* | attribution | length err (seen) | "
             "length err (full) | length err (attached) | diameter err mm | spur cut err cm | cut recall | "
             "balanced cut err cm (thickest / longest / longest vs thickest on the truth) | diameter rank ρ | "
             "base err mm | surface offset err mm | s/scan | vigor R² five | five + canes | gain (mean ± std) | "
             "canes alone | + canes (whole): gain | whole alone | cane voxels alone |")
+    if model_params:
+        print("cane model: CaneModel(" + ", ".join(f"{k}={v!r}" for k, v in model_params.items())
+              + ")\n")
     print(head)
     print("|" + " --- |" * (head.count("|") - 1))
     for r, v in res.items():
