@@ -256,10 +256,8 @@ def parse_model(ap: argparse.ArgumentParser, text: str) -> dict:
     if not isinstance(params, dict):
         ap.error(f"--model must be a JSON object of CaneModel parameters, got {text!r}")
     try:
-        CaneModel(**params)
-    except TypeError as e:
-        ap.error(f"--model: {e}")
-    except VineError as e:
+        CaneModel(**params)  # an unknown name (TypeError) or a value out of range (VineError)
+    except (TypeError, VineError) as e:
         ap.error(f"--model: {e}")
     return params
 
