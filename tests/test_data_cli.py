@@ -299,3 +299,29 @@ def test_a_closed_stdout_stops_quietly(files):
     p.stdout.close()  # before the command writes anything: its first write gets EPIPE
     err = p.stderr.read().decode()
     assert p.wait(timeout=60) == 141 and err == "", err
+
+
+def test_clouds_outlier_removal_options(files, tmp_path):
+    import h5py
+
+    from vinedata.clouds.file import load_scan_cloud
+
+    ds = files["dataset"]
+    base = ["clouds", ds, "--labels", "truth", "--no-icp", "--scans", "scan000", "--min-fragment", "0"]
+    r = vine(*base, tmp_path / "plain.h5")
+    assert r.returncode == 0, r.stderr
+    r = vine(*base, tmp_path / "out.h5", "--statistical-outliers", "10,1.0",
+             "--radius-outliers", "3,0.05")
+    assert r.returncode == 0, r.stderr
+    plain, out = load_scan_cloud(tmp_path / "plain.h5", "scan000"), load_scan_cloud(tmp_path / "out.h5", "scan000")
+    plant = (F.CANE, F.CORDON, F.POST, F.LEAF, F.SIGN)
+    assert 0 < len(out.select(*plant)) < len(plain.select(*plant))
+    assert len(out.select(F.BACKGROUND)) == len(plain.select(F.BACKGROUND))
+    with h5py.File(tmp_path / "out.h5") as f:
+        params = json.loads(f.attrs[F.A_PARAMS])
+    assert (params["statistical_neighbours"], params["statistical_std"]) == (10, 1.0)
+    assert (params["radius_min_points"], params["radius_outlier_m"]) == (3, 0.05)
+    for bad, why in (("6", "expected COUNT,NUMBER"), ("-1,0.01", "count must be >= 0"),
+                     ("6,0", "number > 0")):
+        r = vine(*base, tmp_path / "bad.h5", f"--radius-outliers={bad}")
+        assert r.returncode == 2 and why in r.stderr and not (tmp_path / "bad.h5").exists()

@@ -115,3 +115,34 @@ def test_multiview_average_moves_a_point_to_the_mean_of_agreeing_views():
     assert agree.tolist() == [2, 0]  # the point 50 cm off agrees with nothing: left alone
     assert moved[0, 2] == pytest.approx((1.01 + 1.0 + 1.0) / 3, abs=1e-9)
     assert np.allclose(moved[1], pts[1])
+
+
+def test_outlier_filter_drops_lone_plant_points_and_never_background():
+    from vinedata.clouds.consistency import outlier_filter
+
+    line = np.c_[np.linspace(0, 0.5, 250), np.zeros(250), np.zeros(250)]  # 2 mm spacing
+    stray = np.array([[0.25, 0.05, 0.0]])  # 5 cm beside the cane
+    bg = np.array([[5.0, 5.0, 5.0]])  # a lone background point is never judged
+    pts = np.concatenate([line, stray, bg])
+    cls = np.r_[np.full(251, F.CANE), F.BACKGROUND].astype(np.uint8)
+    assert outlier_filter(pts, cls).all()  # both tests off by default
+    stat = outlier_filter(pts, cls, statistical_neighbours=10, statistical_std=2.0)
+    assert stat[:250].all() and not stat[250] and stat[251]
+    # radius: a cane point has 8 others within 1 cm (4 each side), the stray none; the
+    # line's last 4 points at each end have 4-7
+    rad = outlier_filter(pts, cls, radius_min_points=8, radius_m=0.01)
+    assert rad[4:246].all() and not rad[:4].any() and not rad[246:250].any()
+    assert not rad[250] and rad[251]
+    loose = outlier_filter(pts, cls, radius_min_points=6, radius_m=0.01)
+    assert loose[2:248].all() and not loose[[0, 1, 248, 249, 250]].any()
+
+
+def test_cloud_params_reject_bad_outlier_settings():
+    from vinedata.clouds.params import CloudParams
+    from vinedata.errors import VineError
+
+    CloudParams(statistical_neighbours=20, radius_min_points=3)
+    for bad in (dict(statistical_neighbours=-1), dict(statistical_std=0.0),
+                dict(radius_min_points=-2), dict(radius_outlier_m=0.0)):
+        with pytest.raises(VineError, match="outlier removal"):
+            CloudParams(**bad)

@@ -18,6 +18,8 @@ point falls on background. So:
                        images that agree with it (stereo noise averaged across views)
     fragment_filter    drop small isolated pieces of plant points (what the checks above
                        leave of a cane piece placed wholesale at a wrong depth)
+    outlier_filter     open3d's statistical and radius outlier removal on the plant points
+                       (single points the checks above let through)
     consistency_filter the three in one projection pass: keep plant points with hits >=
                        share * seen and at most `max_violations` violations (points no
                        other image sees, and background points, are kept), move them to
@@ -256,5 +258,44 @@ def fragment_filter(points: np.ndarray, classes: np.ndarray, min_points: int,
     return keep
 
 
-__all__ = ["Votes", "consistency_filter", "fragment_filter", "free_space_votes",
+def outlier_filter(points: np.ndarray, classes: np.ndarray, statistical_neighbours: int = 0,
+                   statistical_std: float = 2.0, radius_min_points: int = 0,
+                   radius_m: float = 0.01) -> np.ndarray:
+    """Keep mask without the plant points open3d calls outliers, among the plant points alone
+    (the background neither supports nor loses points):
+
+    - statistical (`remove_statistical_outlier`, on when `statistical_neighbours` > 0): a
+      point whose mean distance to its `statistical_neighbours` nearest plant points exceeds
+      the cloud's mean of that distance by more than `statistical_std` standard deviations;
+    - radius (`remove_radius_outlier`, on when `radius_min_points` > 0): a point with fewer
+      than `radius_min_points` other plant points within `radius_m`.
+    """
+    plant = plant_mask(classes)
+    keep = np.ones(len(points), bool)
+    idx = np.flatnonzero(plant)
+    if (statistical_neighbours <= 0 and radius_min_points <= 0) or len(idx) < 2:
+        return keep
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud()
+    pc.points = o3d.utility.Vector3dVector(np.asarray(points, np.float64)[idx])
+
+    def kept(result) -> np.ndarray:  # open3d returns (cloud, indices of the points kept)
+        mask = np.zeros(len(idx), bool)
+        mask[np.asarray(result[1], np.int64)] = True
+        return mask
+
+    ok = np.ones(len(idx), bool)
+    if statistical_neighbours > 0:
+        ok &= kept(pc.remove_statistical_outlier(nb_neighbors=int(statistical_neighbours),
+                                                 std_ratio=float(statistical_std)))
+    if radius_min_points > 0:
+        # (open3d counts the other points: a point with exactly N others stays)
+        ok &= kept(pc.remove_radius_outlier(nb_points=int(radius_min_points),
+                                            radius=float(radius_m)))
+    keep[idx] = ok
+    return keep
+
+
+__all__ = ["Votes", "consistency_filter", "fragment_filter", "outlier_filter", "free_space_votes",
            "multiview_average", "multiview_votes", "plant_mask", "silhouette_votes"]

@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 
 from vinedata import format as F
-from vinedata.clouds.consistency import consistency_filter, fragment_filter
+from vinedata.clouds.consistency import consistency_filter, fragment_filter, outlier_filter
 from vinedata.clouds.dilation import apply_dilation
 from vinedata.clouds.file import KIND, write_scan_cloud
 from vinedata.clouds.params import CloudParams
@@ -213,6 +213,10 @@ def fuse(per_image: dict[str, list[ImagePoints]], poses: dict[str, np.ndarray], 
     if p.voxel_m > 0 and len(points):
         keep, _ = voxel_downsample(points, classes, p.voxel_m)
         keep.sort()
+        points, colors, classes, provenance = points[keep], colors[keep], classes[keep], provenance[keep]
+    if (p.statistical_neighbours > 0 or p.radius_min_points > 0) and len(points):
+        keep = outlier_filter(points, classes, p.statistical_neighbours, p.statistical_std,
+                              p.radius_min_points, p.radius_outlier_m)
         points, colors, classes, provenance = points[keep], colors[keep], classes[keep], provenance[keep]
     if p.fragment_min_points > 1 and len(points):
         keep = fragment_filter(points, classes, p.fragment_min_points)

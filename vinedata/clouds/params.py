@@ -39,6 +39,10 @@ class CloudParams:
     # post; where the masks label old wood beside the post post, those points
     # (pole.off_post) become cordon (vinedata.clouds.pole.post_relabelling)
     fragment_min_points: int = 50  # drop isolated plant pieces of fewer points (0: keep all)
+    statistical_neighbours: int = 0  # open3d statistical outlier removal on the plant points
+    statistical_std: float = 2.0  # (vinedata.clouds.consistency.outlier_filter; 0: off) ...
+    radius_min_points: int = 0  # ... and radius outlier removal: fewer other plant points
+    radius_outlier_m: float = 0.01  # within this radius (0: off)
     register: bool = True  # ICP refinement of the initial poses
     icp: ICPParams = field(default_factory=ICPParams)
     sgbm: SGBMParams = field(default_factory=SGBMParams)
@@ -62,6 +66,12 @@ class CloudParams:
         if not 0.0 <= self.free_space_tolerance < 1.0 or self.fragment_min_points < 0:
             raise VineError(f"free-space tolerance must be in [0, 1) and fragment_min_points "
                             f">= 0, got {self.free_space_tolerance}, {self.fragment_min_points}")
+        if self.statistical_neighbours < 0 or self.radius_min_points < 0 or \
+                self.statistical_std <= 0 or self.radius_outlier_m <= 0:
+            raise VineError(f"outlier removal needs neighbour counts >= 0 and a positive std "
+                            f"ratio and radius, got {self.statistical_neighbours}, "
+                            f"{self.statistical_std}, {self.radius_min_points}, "
+                            f"{self.radius_outlier_m}")
         if self.silhouette_dilate_px < 0:
             raise VineError(f"silhouette dilation must be >= 0 pixels, got "
                             f"{self.silhouette_dilate_px}")

@@ -16,6 +16,20 @@ def _nonneg_float(s: str) -> float:
     return v
 
 
+def _count_and_number(s: str) -> tuple[int, float]:
+    """"K,X": a count >= 0 and a positive number (an outlier test's two parameters)."""
+    parts = s.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        k, x = int(parts[0]), float(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected COUNT,NUMBER (e.g. 20,2.0), got {s!r}")
+    if k < 0 or not x > 0:
+        raise argparse.ArgumentTypeError(f"the count must be >= 0 and the number > 0, got {s!r}")
+    return k, x
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", help="dataset file (.h5)")
     p.add_argument("out", help="clouds file to write (.h5)")
@@ -49,6 +63,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--min-fragment", type=int, default=50, metavar="N",
                    help="drop isolated pieces of plant points (1 cm-connected) with fewer than "
                         "N points; 0 keeps all (default: 50)")
+    p.add_argument("--statistical-outliers", type=_count_and_number, default=(0, 2.0),
+                   metavar="K,STD",
+                   help="open3d statistical outlier removal on the plant points: drop points "
+                        "whose mean distance to their K nearest exceeds the mean by STD "
+                        "standard deviations; K 0 disables (default: 0,2.0, off)")
+    p.add_argument("--radius-outliers", type=_count_and_number, default=(0, 0.01),
+                   metavar="N,M",
+                   help="open3d radius outlier removal on the plant points: drop points with "
+                        "fewer than N other plant points within M metres; N 0 disables "
+                        "(default: 0,0.01, off)")
     p.add_argument("--no-average", action="store_true",
                    help="keep each plant point where its own image put it (default: moved to "
                         "the mean of the other images' observations that agree with it)")
@@ -118,6 +142,10 @@ def run(args: argparse.Namespace) -> int:
                        silhouette_share=args.silhouette if args.silhouette > 0 else None,
                        free_space_violations=args.free_space if args.free_space >= 0 else None,
                        fragment_min_points=args.min_fragment,
+                       statistical_neighbours=args.statistical_outliers[0],
+                       statistical_std=args.statistical_outliers[1],
+                       radius_min_points=args.radius_outliers[0],
+                       radius_outlier_m=args.radius_outliers[1],
                        multiview_average=not args.no_average,
                        relabel_post=not args.no_post_geometry,
                        register=not args.no_icp)
