@@ -15,7 +15,9 @@ Rows (what `vine data clouds` is given; everything after it is the same commands
     realistic   stored disparity, predicted masks, pole distance measured from the post
                 points of the fused cloud: what a user with real scans has
 
-Columns: GT F1 / precision / recall at 1 cm against the true skeleton, the F1 after the
+Columns: GT F1 / precision / recall at 1 cm against the true skeleton (the part the row's
+own cloud shows), F1 and recall against the part the cameras see (the same truth for every
+row: what the row's depth and masks lose counts as missed), the F1 after the
 rigid motion that best lays the skeleton on the truth and how far that moves it (an oracle
 alignment, a diagnostic of the stored poses' calibration error), reprojection IoU
 (against the masks the row was given), clusters against true clusters, junction precision
@@ -158,7 +160,8 @@ def run_row(name: str, spec: dict, dataset: str, masks: str, work: Path, workers
     s = ev.summary["graph"]
     row = {k: s.get(k, float("nan")) for k in (
         "f1", "precision", "recall", "iou", "clusters", "true_clusters", "junction_precision",
-        "junction_recall", "median_radius_error_mm", "f1_aligned", "registration_offset_mm")}
+        "junction_recall", "median_radius_error_mm", "f1_aligned", "registration_offset_mm",
+        "f1_visible", "recall_visible")}
     row["seconds_clouds"] = round(seconds_clouds, 1)
     row.update(cane_surface_stats(dataset, str(clouds)))
     pe = pole_errors(dataset, str(clouds))
@@ -209,6 +212,7 @@ def main(argv=None) -> int:
                   + json.dumps({k: round(v, 3) for k, v in out["rows"][r].items()}),
                   file=sys.stderr, flush=True)
     cols = [("f1", "GT F1", 3), ("precision", "P", 3), ("recall", "R", 3),
+            ("f1_visible", "F1 visible†", 3), ("recall_visible", "R visible†", 3),
             ("f1_aligned", "F1 aligned*", 3), ("registration_offset_mm", "offset* mm", 1),
             ("iou", "IoU", 3),
             ("clusters", "clusters", 1), ("true_clusters", "true", 1),
@@ -224,6 +228,9 @@ def main(argv=None) -> int:
     print("\n* oracle alignment, a diagnostic: F1 after the rigid motion that best lays the "
           "skeleton on the truth, and how far it moves it (the stored poses' calibration error; "
           "docs/evaluation.md)")
+    print("† against the truth the cameras see (skeleton.evaluate.visible: true poses and depth), "
+          "the same for every row; GT F1, P and R score each row against the truth its own "
+          "cloud shows, so wood the row's depth or masks lose is not counted as missed there")
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
     return 0

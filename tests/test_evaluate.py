@@ -241,3 +241,45 @@ def test_cane_columns_score_the_cane_model_and_match_the_library(synth_clouds):
     # true disparity, true labels at the `test` preset: measured 0.80 and 0.92
     assert row["cane_f1"] > 0.6 and row["cane_attribution_accuracy"] > 0.8
     assert "cane_f1" in ev.summary["graph"]
+
+
+def test_camera_visible_keeps_what_an_image_sees_and_drops_the_hidden():
+    from skeleton.evaluate.visible import camera_visible, visible_edges
+
+    # one camera at the origin looking down +z (camera frame = world), 100 x 80 pixels
+    K = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])
+    pose = np.eye(4)
+    depth = np.full((80, 100), np.inf)
+    depth[:, 50:] = 0.8  # a wall 0.8 m away over the right half of the image
+    r = 0.004
+    nodes = np.array([[-0.2, 0, 1.0], [-0.05, 0, 1.0],   # 0-1: in front of the camera, seen
+                      [0.05, 0, 1.0], [0.2, 0, 1.0],     # 2-3: behind the wall, hidden
+                      [3.0, 0, 1.0], [3.2, 0, 1.0]])     # 4-5: outside the frame
+    sk = Skeleton.from_graph(nodes, np.array([[0, 1], [2, 3], [4, 5]]), np.full(3, r))
+    depth[:, :50] = 1.0 - r  # the left half sees the first cane's front surface
+    assert visible_edges(sk, [(K, pose, depth)]).tolist() == [True, False, False]
+    # no image: nothing seen; the wall taken away: the second cane is seen too
+    assert not visible_edges(sk, []).any()
+    open_depth = np.where(np.arange(100)[None, :] >= 50, 1.0 - r, depth)
+    assert visible_edges(sk, [(K, pose, depth), (K, pose, open_depth)]).tolist() == [True, True, False]
+    vis = camera_visible(sk, [(K, pose, depth)])
+    assert len(vis.edges) == 1 and abs(vis.length_m - 0.15) < 1e-9
+    # scored against it, a prediction of the first cane recalls all of what is seen
+    g = ground_truth_metrics(Skeleton.from_graph(nodes[:2], np.array([[0, 1]]), np.full(1, r)),
+                             sk, visible=vis)
+    assert g.recall_visible == 1.0 and g.f1_visible == 1.0 and g.recall < 0.5
+    assert np.isnan(ground_truth_metrics(sk, sk).f1_visible)  # not asked for: NaN
+
+
+def test_evaluate_scores_against_the_truth_the_cameras_see(synth_clouds):
+    ds, clouds = synth_clouds
+    ev = evaluate(ds, clouds, ["graph", "truth"], show_progress=False)
+    rows = {r["method"]: r for r in ev.rows}
+    t, g = rows["truth"], rows["graph"]
+    # the truth itself recalls all the cameras see, and the true-depth cloud shows about what
+    # the images see (at the `test` preset's 204 x 171 pixels the images see 12 % more wood
+    # than the filtered cloud keeps: slivers a few pixels long)
+    assert t["recall_visible"] == 1.0 and 0 < t["true_length_visible_m"]
+    assert 0.9 * t["true_length_m"] < t["true_length_visible_m"] < 1.2 * t["true_length_m"]
+    assert 0.5 < g["f1_visible"] <= 1.0
+    assert "F1 visible" in format_table(ev)

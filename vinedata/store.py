@@ -399,6 +399,11 @@ class ScanReader:
     def has_truth(self) -> bool:
         return self._has(F.truth_path(self.scan_id))
 
+    def has_truth_views(self, pair: str) -> bool:
+        """Whether the pair's images have true depth and true poses (synthetic scans)."""
+        return all(self._has(F.truth_path(self.scan_id, part, pair))
+                   for part in (F.T_DEPTH, F.POSES))
+
     def truth_skeleton(self) -> dict[str, np.ndarray]:
         p = F.truth_path(self.scan_id, F.SKELETON)
         g = self._get(p)

@@ -32,6 +32,7 @@ from vinedata.errors import VineError
 from vinedata.scans import select_scans
 
 from skeleton.evaluate.truth import ground_truth_metrics, truth_to_skeleton
+from skeleton.evaluate.visible import camera_visible, truth_views
 from skeleton.methods import METHODS, get_method
 from skeleton.model import Skeleton
 from skeleton.evaluate.reproject import DEFAULT_MASK_CLASSES, overlay, render_skeleton, reprojection_iou, scan_views
@@ -201,7 +202,9 @@ def evaluate_scan(job: ScanJob) -> tuple[list[dict], list[dict], list[str]]:
                                 mask_classes=job.mask_classes,
                                 with_images=job.overlay_dir is not None))
         truth_arrays = scan.truth_skeleton() if scan.has_truth else None
-    truth = truth_to_skeleton(truth_arrays) if truth_arrays is not None else None
+        truth = truth_to_skeleton(truth_arrays) if truth_arrays is not None else None
+        tv = truth_views(scan) if truth is not None else None
+        visible = camera_visible(truth, tv) if tv is not None else None
     for m in job.methods:
         t0 = time.perf_counter()
         if m == TRUTH:
@@ -224,7 +227,8 @@ def evaluate_scan(job: ScanJob) -> tuple[list[dict], list[dict], list[str]]:
                "median_radius_mm": float(np.median(skel.radius) * 1000) if len(skel.radius) else math.nan}
         if truth is not None:
             row.update(ground_truth_metrics(skel, truth, cloud=points,
-                                            edge_class=truth_arrays.get("edge_class")).as_dict())
+                                            edge_class=truth_arrays.get("edge_class"),
+                                            visible=visible).as_dict())
             if job.canes and m != TRUTH:
                 row.update(_cane_columns(skel, points, point_classes, truth_arrays, point_cams))
         rows.append(row)
@@ -291,7 +295,7 @@ def _write_overlays(folder: Path, sid: str, method: str, skel: Skeleton, views, 
 _MEAN_KEYS = ("iou", "mean_image_iou", "clusters", "true_clusters", "precision", "recall", "f1",
               "radius_auc", "median_radius_error_mm", "junction_recall", "junction_precision",
               "radius_bias_cane_mm", "radius_bias_cordon_mm", "f1_aligned",
-              "registration_offset_mm", "median_radius_mm", "segments",
+              "registration_offset_mm", "precision_visible", "recall_visible", "f1_visible", "median_radius_mm", "segments",
               "seconds", "cane_f1", "cane_precision", "cane_recall", "cane_attribution_accuracy",
               "cane_median_length_error", "cane_median_diameter_error_mm", "cane_median_cut_error_m",
               "cane_cut_recall", "cane_junction_precision", "cane_junction_recall", "cane_seconds")
@@ -315,6 +319,7 @@ _TABLE_COLUMNS = (("iou", "IoU", "{:.3f}"), ("clusters", "clusters", "{:.1f}"),
                   ("true_clusters", "true cl.", "{:.1f}"), ("f1", "F1@1cm", "{:.3f}"),
                   ("precision", "P", "{:.3f}"), ("recall", "R", "{:.3f}"),
                   ("f1_aligned", "F1 aligned", "{:.3f}"),
+                  ("f1_visible", "F1 visible", "{:.3f}"), ("recall_visible", "R visible", "{:.3f}"),
                   ("radius_auc", "r-AUC", "{:.3f}"), ("median_radius_error_mm", "r err mm", "{:.2f}"),
                   ("junction_recall", "junct. R", "{:.2f}"), ("junction_precision", "junct. P", "{:.2f}"),
                   ("radius_bias_cordon_mm", "cordon r bias mm", "{:+.1f}"),

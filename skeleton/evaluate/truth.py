@@ -198,6 +198,12 @@ class GTMetrics:
     # rigid motion of the prediction onto the truth, and how far it moved the samples
     f1_aligned: float = float("nan")
     registration_offset_mm: float = float("nan")
+    # against the truth the cameras see (`skeleton.evaluate.visible`), not the skeleton's own
+    # cloud: what the whole path from images loses counts as missed
+    precision_visible: float = float("nan")
+    recall_visible: float = float("nan")
+    f1_visible: float = float("nan")
+    true_length_visible_m: float = float("nan")
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -206,12 +212,15 @@ class GTMetrics:
 def ground_truth_metrics(pred: Skeleton, truth: Skeleton, cloud: np.ndarray | None = None,
                          tol_m: float = 0.01, step_m: float = 0.002, support_m: float = 0.01,
                          junction_tol_m: float = 0.03,
-                         edge_class: np.ndarray | None = None) -> GTMetrics:
+                         edge_class: np.ndarray | None = None,
+                         visible: Skeleton | None = None) -> GTMetrics:
     """All ground-truth metrics of one predicted skeleton against the observable truth.
 
     Precision/recall/F1 within `tol_m` and the median radius error are
     `skeleton.evaluate.samples.compare` (the same numbers the graph method's tests assert), on the
-    truth restricted by `skeleton.evaluate.samples.observed` to edges the cloud shows.
+    truth restricted by `skeleton.evaluate.samples.observed` to edges the cloud shows;
+    `visible` (`skeleton.evaluate.visible.camera_visible`: the truth the images see) adds
+    the `*_visible` precision, recall and F1 against it.
     """
     seen = observed(truth, cloud, margin_m=support_m) if cloud is not None else truth
     base = compare(pred, seen, tol_m=tol_m, step_m=step_m)
@@ -234,10 +243,15 @@ def ground_truth_metrics(pred: Skeleton, truth: Skeleton, cloud: np.ndarray | No
         b = radius_bias_by_class(pred, truth, edge_class, tol_m, step_m)
         bias = {"radius_bias_cane_mm": b.get(CANE, float("nan")) * 1000,
                 "radius_bias_cordon_mm": b.get(CORDON, float("nan")) * 1000}
+    vis = {}
+    if visible is not None:
+        v = compare(pred, visible, tol_m=tol_m, step_m=step_m)
+        vis = {"precision_visible": v["precision"], "recall_visible": v["recall"],
+               "f1_visible": v["f1"], "true_length_visible_m": visible.length_m}
     return GTMetrics(precision=base["precision"], recall=base["recall"], f1=base["f1"],
                      radius_auc=auc,
                      median_radius_error_mm=rad * 1000 if np.isfinite(rad) else float("nan"),
                      junction_recall=jr,
                      junction_precision=junction_precision(pred, seen, junction_tol_m),
                      n_true_junctions=nj, true_clusters=seen.n_clusters,
-                     true_length_m=seen.length_m, **bias, **aligned)
+                     true_length_m=seen.length_m, **bias, **aligned, **vis)
