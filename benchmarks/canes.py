@@ -30,6 +30,10 @@ length error is made of — the matched canes by kind (attached to the cordon, l
 parent cane, fragments with neither), each kind's median length error, the signed median
 (negative: canes measured short) — and the branchings' recall by kind of true junction
 (`skeleton.canes.truth.junction_kinds`), with the number of true junctions of each kind.
+Every table above scores against the part of the truth the row's own cloud shows; a fourth
+scores cane P / R / F1, length error and branchings against the part the cameras see
+(`skeleton.evaluate.visible`: true poses and depth), the same truth for every row, where
+canes the row's depth or masks lose count as missed.
 
 Vigor: the five-feature model against the same five plus an attributed-cane feature
 (`skeleton.canes.vigor.pruned_cane_volume_m3`: Σ π r² L over this vine's canes beyond the
@@ -76,10 +80,12 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int,
             model_params: dict | None = None) -> dict:
     from skeleton.canes import BalancedRule, CaneModel, SpurRule
     from skeleton.canes.decompose import model_inputs
-    from skeleton.canes.truth import rule_metrics, score_canes, summarize_cane_metrics, true_canes
+    from skeleton.canes.truth import (rule_metrics, score_canes, summarize_cane_metrics, true_canes,
+                                      visible_cane_metrics)
     from skeleton.canes.vigor import own_cane_volume_m3, pruned_cane_length_m, pruned_cane_volume_m3
     from skeleton.evaluate.truth import (graph_junctions, junction_matches, true_junctions,
                                          truth_to_skeleton)
+    from skeleton.evaluate.visible import truth_views, visible_edges
     from skeleton.io import load_batch_skeleton
     from skeleton.vigor.features import feature_table
     from skeleton.vigor.model import evaluate_splits
@@ -96,6 +102,7 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int,
     model = CaneModel(**(model_params or {}))
     spur, balanced, by_length = SpurRule(), BalancedRule(rank="diameter"), BalancedRule(rank="length")
     spur_rows, bal_rows, len_rows, cross_rows, aligned_rows, feat = [], [], [], [], [], {}
+    visible_rows = []
     graph_counts = []
     with VineFile(dataset) as vf:
         for sid in table.scan_ids:
@@ -110,6 +117,10 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int,
             graph_counts.append((n_gp, len(gj), n_gt, len(tj)))
             spur_rows.append({"scan": sid, **s})
             aligned_rows.append(aligned_cane_metrics(sk, vc, pts, truth, model.internode_m, spur))
+            tv = truth_views(vf.scan(sid))
+            if tv is not None:  # against what the cameras see (the same truth for every row)
+                vis = visible_edges(truth_to_skeleton(truth), tv)
+                visible_rows.append(visible_cane_metrics(vc, truth, vis, model.internode_m, spur))
             feat[sid] = (pruned_cane_volume_m3(vc), own_cane_volume_m3(vc),
                          *true_cane_feature(truth, pts, model.internode_m, spur),
                          pruned_cane_length_m(vc))
@@ -127,6 +138,7 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int,
            "graph_junctions": int(g[1]),
            "canes": summarize_cane_metrics(spur_rows),
            "canes_aligned": summarize_cane_metrics(aligned_rows),
+           "canes_visible": summarize_cane_metrics(visible_rows),
            "seconds_per_scan": float(np.mean([r["seconds"] for r in spur_rows])),
            "seconds_per_scan_max": float(np.max([r["seconds"] for r in spur_rows])),
            "balanced_median_cut_error_m": summarize_cane_metrics(bal_rows).get("median_cut_error_m")
@@ -335,6 +347,20 @@ def main(argv=None) -> int:
               f"{v['graph_junctions']} | {v['graph_junction_precision']:.3f} | "
               f"{v['graph_junction_recall']:.3f} | {c['n_branchings']} | "
               f"{c['junction_precision']:.3f} | {c['junction_recall']:.3f} |")
+    if any(v["canes_visible"] for v in res.values()):
+        print("\n| row | against the truth the cameras see†: cane P | R | F1 | length err (seen) | "
+              "branchings P | R |")
+        print("|" + " --- |" * 7)
+        for r, v in res.items():
+            if c := v["canes_visible"]:
+                print(f"| {r}{' (oracle ablation)' if r == 'oracle' else ''} | "
+                      f"{c['precision']:.3f} | {c['recall']:.3f} | {c['f1']:.3f} | "
+                      f"{c['median_length_error']:.1%} | {c['junction_precision']:.3f} | "
+                      f"{c['junction_recall']:.3f} |")
+        print("\n† the true canes and junctions on the edges some image sees "
+              "(skeleton.evaluate.visible, true poses and depth): the same truth for every row; "
+              "the tables above take the part of the truth each row's own cloud shows, so canes "
+              "its depth or masks lose are not counted as missed there")
     from skeleton.canes.truth import JUNCTION_KINDS
 
     print("\n| row | matched canes: attached / laterals / fragments | length err: attached | "

@@ -42,18 +42,24 @@ from skeleton.evaluate.samples import observed_edges
 from skeleton.model import Skeleton
 
 __all__ = ["true_canes", "match_canes", "CaneMetrics", "cane_metrics", "summarize_cane_metrics",
-           "score_canes", "rule_metrics", "branching_metrics", "junction_kinds", "JUNCTION_KINDS"]
+           "score_canes", "rule_metrics", "branching_metrics", "visible_cane_metrics",
+           "junction_kinds", "JUNCTION_KINDS"]
 
 JUNCTION_KINDS = ("cordon", "lateral", "old_wood")  # of a true junction
 
 
 def true_canes(truth: dict[str, np.ndarray], internode_m: float, points: np.ndarray | None = None,
-               margin_m: float = 0.01) -> tuple[VineCanes, np.ndarray]:
-    """The true canes of a truth skeleton as a `VineCanes`, and each cane's observed length (m)."""
+               margin_m: float = 0.01, seen_edges: np.ndarray | None = None
+               ) -> tuple[VineCanes, np.ndarray]:
+    """The true canes of a truth skeleton as a `VineCanes`, and each cane's observed length (m):
+    the length of its edges the cloud `points` shows, or of the edges flagged in `seen_edges`
+    (e.g. `skeleton.evaluate.visible.visible_edges`: what the cameras see)."""
     nodes, edges = truth["nodes"], truth["edges"]
     radius = np.asarray(truth["radius"], np.float64)
     seen = np.ones(len(edges), bool)
-    if points is not None:
+    if seen_edges is not None:
+        seen = np.asarray(seen_edges, bool)
+    elif points is not None:
         sk = Skeleton.from_graph(nodes, edges, radius)
         seen = observed_edges(sk, points, margin_m=margin_m)
     # tubes: runs of edges each starting at the previous edge's end, with one cane id
@@ -286,14 +292,19 @@ def score_canes(skel: Skeleton, points: np.ndarray, classes: np.ndarray | None,
             **branching_metrics(vc, truth, points), "seconds": seconds}, vc
 
 
-def branching_metrics(vc: VineCanes, truth: dict[str, np.ndarray], points: np.ndarray,
-                      tol_m: float = 0.03) -> dict:
+def branching_metrics(vc: VineCanes, truth: dict[str, np.ndarray], points: np.ndarray | None,
+                      tol_m: float = 0.03, seen_edges: np.ndarray | None = None) -> dict:
     """Junction precision and recall of a cane model's branchings against the true skeleton
-    junctions the cloud shows, with the counts they come from."""
-    from skeleton.evaluate.truth import junction_hits, true_junctions, truth_to_skeleton
+    junctions the cloud `points` shows (or those of the edges flagged in `seen_edges`), with
+    the counts they come from."""
+    from skeleton.evaluate.samples import edge_subset
+    from skeleton.evaluate.truth import (graph_junctions, junction_hits, true_junctions,
+                                         truth_to_skeleton)
 
     pred = vc.branchings()
-    tj = true_junctions(truth_to_skeleton(truth), points)
+    sk = truth_to_skeleton(truth)
+    tj = graph_junctions(edge_subset(sk, np.asarray(seen_edges, bool))) \
+        if seen_edges is not None else true_junctions(sk, points)
     pred_hit, true_hit = junction_hits(pred, tj, tol_m)
     n_p, n_t = int(pred_hit.sum()), int(true_hit.sum())
     out = {"n_branchings": len(pred), "n_true_junctions": len(tj),
@@ -305,6 +316,17 @@ def branching_metrics(vc: VineCanes, truth: dict[str, np.ndarray], points: np.nd
         out[f"n_true_junctions_{k}"] = int(np.sum(kinds == k))
         out[f"junction_true_matched_{k}"] = int(np.sum(true_hit[kinds == k]))
     return out
+
+
+def visible_cane_metrics(vc: VineCanes, truth: dict[str, np.ndarray], seen_edges: np.ndarray,
+                         internode_m: float, rule, pruning_weight_kg: float | None = None) -> dict:
+    """`rule_metrics` and `branching_metrics` of a cane model against the true canes and
+    junctions on the edges flagged in `seen_edges` (`skeleton.evaluate.visible.visible_edges`:
+    the truth the cameras see, the same for every input row, where the cloud's own truth
+    leaves out the wood its depth or masks lost)."""
+    tc, seen = true_canes(truth, internode_m, seen_edges=seen_edges)
+    return {**rule_metrics(vc, tc, seen, rule, pruning_weight_kg),
+            **branching_metrics(vc, truth, None, seen_edges=seen_edges)}
 
 
 def junction_kinds(truth: dict[str, np.ndarray], junctions: np.ndarray) -> np.ndarray:

@@ -68,7 +68,11 @@ def observed_edges(truth: Skeleton, points: np.ndarray, margin_m: float = 0.01) 
 def observed(truth: Skeleton, points: np.ndarray, margin_m: float = 0.01,
              step_m: float = 0.002) -> Skeleton:
     """The part of a true skeleton the cloud shows: the `observed_edges`."""
-    keep = observed_edges(truth, points, margin_m)
+    return edge_subset(truth, observed_edges(truth, points, margin_m))
+
+
+def edge_subset(truth: Skeleton, keep: np.ndarray) -> Skeleton:
+    """The skeleton of the flagged edges alone (the nodes they use, renumbered)."""
     if not keep.any():
         return Skeleton.empty(truth.params)
     used, inv = np.unique(truth.edges[keep].ravel(), return_inverse=True)
@@ -104,4 +108,4 @@ def cycle_rank(sk: Skeleton) -> int:
     return int(len(sk.edges) - used + sk.n_clusters)
 
 
-__all__ = ["f1_score", "match_samples", "sample_skeleton", "observed_edges", "observed", "compare", "cycle_rank"]
+__all__ = ["f1_score", "match_samples", "sample_skeleton", "observed_edges", "observed", "edge_subset", "compare", "cycle_rank"]

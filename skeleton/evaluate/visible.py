@@ -15,6 +15,7 @@ import numpy as np
 
 from vinedata.geometry import sample_segments
 
+from skeleton.evaluate.samples import edge_subset
 from skeleton.model import Skeleton
 
 __all__ = ["visible_edges", "camera_visible", "truth_views"]
@@ -73,9 +74,4 @@ def visible_edges(truth: Skeleton, views, margin_m: float = 0.01, step_m: float 
 
 def camera_visible(truth: Skeleton, views, margin_m: float = 0.01) -> Skeleton:
     """The part of a true skeleton the images see (`visible_edges`), as a Skeleton."""
-    keep = visible_edges(truth, views, margin_m)
-    if not keep.any():
-        return Skeleton.empty(truth.params)
-    used, inv = np.unique(truth.edges[keep].ravel(), return_inverse=True)
-    return Skeleton.from_graph(truth.nodes[used], inv.reshape(-1, 2), truth.radius[keep],
-                               truth.params)
+    return edge_subset(truth, visible_edges(truth, views, margin_m))
