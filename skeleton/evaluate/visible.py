@@ -11,6 +11,8 @@ the cloud holds: the same truth for every input row of a benchmark.
 
 from __future__ import annotations
 
+from typing import Iterator
+
 import numpy as np
 
 from vinedata.geometry import sample_segments
@@ -21,21 +23,23 @@ from skeleton.model import Skeleton
 __all__ = ["visible_edges", "camera_visible", "truth_views"]
 
 
-def truth_views(scan) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
+def truth_views(scan) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]] | None:
     """(K, true camera-to-world pose, true depth) of every image of a synthetic scan (the
-    left camera of each pair at each slider position, as its disparity and classes); None
-    for a scan without true depth or poses (a converted release, an older file)."""
+    left camera of each pair at each slider position, as its disparity and classes), read
+    one image at a time as they are used (14 `full` depth maps are 280 MB); None for a scan
+    without true depth or poses (a converted release, an older file)."""
     from vinedata import format as F
 
     if not scan.pairs or not all(scan.has_truth_views(pair) for pair in scan.pairs):
         return None
-    out = []
-    for pair in scan.pairs:
-        K = np.asarray(scan.camera(pair).K, np.float64)
-        poses = np.asarray(scan.truth_poses(pair), np.float64)
-        for pos in range(F.N_POSITIONS):
-            out.append((K, poses[pos], np.asarray(scan.truth_depth(pair, pos), np.float64)))
-    return out
+
+    def views():
+        for pair in scan.pairs:
+            K = np.asarray(scan.camera(pair).K, np.float64)
+            poses = np.asarray(scan.truth_poses(pair), np.float64)
+            for pos in range(F.N_POSITIONS):
+                yield K, poses[pos], scan.truth_depth(pair, pos)
+    return views()
 
 
 def visible_edges(truth: Skeleton, views, margin_m: float = 0.01, step_m: float = 0.005
@@ -66,7 +70,7 @@ def visible_edges(truth: Skeleton, views, margin_m: float = 0.01, step_m: float 
         i = np.flatnonzero(inside & ~seen[edge])
         if not len(i):
             continue
-        dz = np.asarray(depth, np.float64)[v[i], u[i]]
+        dz = np.asarray(depth)[v[i], u[i]].astype(np.float64)
         hit = np.isfinite(dz) & (np.abs(dz - z[i]) <= r[i] + margin_m)
         seen[np.unique(edge[i[hit]])] = True
     return seen
