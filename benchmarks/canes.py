@@ -81,7 +81,7 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int,
     from skeleton.canes import BalancedRule, CaneModel, SpurRule
     from skeleton.canes.decompose import model_inputs
     from skeleton.canes.truth import (rule_metrics, score_canes, summarize_cane_metrics, true_canes,
-                                      visible_cane_metrics)
+                                      truth_metrics)
     from skeleton.canes.vigor import own_cane_volume_m3, pruned_cane_length_m, pruned_cane_volume_m3
     from skeleton.evaluate.truth import (graph_junctions, junction_matches, true_junctions,
                                          truth_to_skeleton)
@@ -112,15 +112,16 @@ def run_row(work: Path, row: str, folds: int, seed: int, workers: int,
             s, vc = score_canes(sk, pts, cls, truth, model, spur, scan_id=sid, views=views)
             # the skeleton graph's own junctions against the same true ones
             gj = graph_junctions(sk)
-            tj = true_junctions(truth_to_skeleton(truth), pts)
+            tsk = truth_to_skeleton(truth)
+            tj = true_junctions(tsk, pts)
             n_gp, n_gt = junction_matches(gj, tj)
             graph_counts.append((n_gp, len(gj), n_gt, len(tj)))
             spur_rows.append({"scan": sid, **s})
             aligned_rows.append(aligned_cane_metrics(sk, vc, pts, truth, model.internode_m, spur))
             tv = truth_views(vf.scan(sid))
             if tv is not None:  # against what the cameras see (the same truth for every row)
-                vis = visible_edges(truth_to_skeleton(truth), tv)
-                visible_rows.append(visible_cane_metrics(vc, truth, vis, model.internode_m, spur))
+                visible_rows.append(truth_metrics(vc, truth, visible_edges(tsk, tv),
+                                                  model.internode_m, spur))
             feat[sid] = (pruned_cane_volume_m3(vc), own_cane_volume_m3(vc),
                          *true_cane_feature(truth, pts, model.internode_m, spur),
                          pruned_cane_length_m(vc))

@@ -829,19 +829,19 @@ def test_cane_metrics_against_the_truth_the_cameras_see():
     B and C's crossing: 8 true junctions, the model's 7 branchings hit all but it); with cane
     E hidden from the cameras E is no true cane and its base no true junction, so the
     model's E (made from a cloud that did show it) is a false cane and a false branching."""
-    from skeleton.canes.truth import visible_cane_metrics
+    from skeleton.canes.truth import truth_metrics
 
     b, _ = merged_vine(gap=False)
     truth = b.truth()
     vc = CaneModel().run(b.skeleton(), scan_id="v")
     rule = SpurRule()
     every = np.ones(len(truth["edges"]), bool)
-    m = visible_cane_metrics(vc, truth, every, 0.10, rule)
+    m = truth_metrics(vc, truth, every, 0.10, rule)
     assert (m["precision"], m["recall"], m["n_true"]) == (1.0, 1.0, 6)
     assert (m["n_true_junctions"], m["n_branchings"], m["junction_precision"]) == (8, 7, 1.0)
     assert m["junction_recall"] == pytest.approx(7 / 8)
     hidden = every & (truth["cane_id"] != 13)
-    m = visible_cane_metrics(vc, truth, hidden, 0.10, rule)
+    m = truth_metrics(vc, truth, hidden, 0.10, rule)
     assert (m["n_true"], m["n_pred"], m["n_matched"]) == (5, 6, 5)
     assert m["recall"] == 1.0 and m["precision"] == pytest.approx(5 / 6)
     assert m["n_true_junctions"] == 7

@@ -163,6 +163,24 @@ def points_at_arc(points: np.ndarray, s) -> np.ndarray:
     return np.stack([np.interp(s, acc, p[:, k]) for k in range(3)], axis=-1)
 
 
+def image_pixels(pts: np.ndarray, pose: np.ndarray, K: np.ndarray, shape: tuple[int, int],
+                 min_depth_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """World points (N, 3) in one pinhole image (camera-to-world `pose`, intrinsics `K`,
+    (H, W) `shape`): their nearest pixel's columns and rows, their camera depth, and which
+    lie more than `min_depth_m` in front of the camera and inside the frame."""
+    n = len(pts)
+    T = np.linalg.inv(np.asarray(pose, np.float64))
+    q = np.asarray(pts, np.float64) @ T[:3, :3].T + T[:3, 3]
+    z = q[:, 2]
+    front = z > min_depth_m
+    u = np.full(n, -1, np.int64)
+    v = np.full(n, -1, np.int64)
+    u[front] = np.rint(K[0, 0] * q[front, 0] / z[front] + K[0, 2])
+    v[front] = np.rint(K[1, 1] * q[front, 1] / z[front] + K[1, 2])
+    h, w = shape
+    return u, v, z, front & (u >= 0) & (v >= 0) & (u < w) & (v < h)
+
+
 __all__ = ["MILLIMETRE_EXTENT", "ScaleWarning", "clean_points", "voxel_keys", "voxel_centroids",
            "voxel_count", "segment_distance", "sample_segments", "edge_samples",
-           "polyline_length", "arc_lengths", "points_at_arc"]
+           "polyline_length", "arc_lengths", "points_at_arc", "image_pixels"]

@@ -42,7 +42,7 @@ from skeleton.evaluate.samples import observed_edges
 from skeleton.model import Skeleton
 
 __all__ = ["true_canes", "match_canes", "CaneMetrics", "cane_metrics", "summarize_cane_metrics",
-           "score_canes", "rule_metrics", "branching_metrics", "visible_cane_metrics",
+           "score_canes", "rule_metrics", "branching_metrics", "truth_metrics",
            "junction_kinds", "JUNCTION_KINDS"]
 
 JUNCTION_KINDS = ("cordon", "lateral", "old_wood")  # of a true junction
@@ -287,24 +287,24 @@ def score_canes(skel: Skeleton, points: np.ndarray, classes: np.ndarray | None,
     vc = rule.apply(model.run(skel, points, classes, scan_id=scan_id, views=views),
                     pruning_weight_kg)
     seconds = time.perf_counter() - t0
-    tc, seen = true_canes(truth, model.internode_m, points)
-    return {**rule_metrics(vc, tc, seen, rule, pruning_weight_kg, truth_rule),
-            **branching_metrics(vc, truth, points), "seconds": seconds}, vc
+    seen = observed_edges(Skeleton.from_graph(truth["nodes"], truth["edges"], truth["radius"]),
+                          points)
+    return {**truth_metrics(vc, truth, seen, model.internode_m, rule, pruning_weight_kg,
+                            truth_rule), "seconds": seconds}, vc
 
 
-def branching_metrics(vc: VineCanes, truth: dict[str, np.ndarray], points: np.ndarray | None,
+def branching_metrics(vc: VineCanes, truth: dict[str, np.ndarray], points: np.ndarray | None = None,
                       tol_m: float = 0.03, seen_edges: np.ndarray | None = None) -> dict:
-    """Junction precision and recall of a cane model's branchings against the true skeleton
-    junctions the cloud `points` shows (or those of the edges flagged in `seen_edges`), with
-    the counts they come from."""
+    """Junction precision and recall of a cane model's branchings against the junctions of
+    the true edges the cloud `points` shows (`observed_edges`), or of those flagged in
+    `seen_edges`, with the counts they come from."""
     from skeleton.evaluate.samples import edge_subset
-    from skeleton.evaluate.truth import (graph_junctions, junction_hits, true_junctions,
-                                         truth_to_skeleton)
+    from skeleton.evaluate.truth import graph_junctions, junction_hits, truth_to_skeleton
 
     pred = vc.branchings()
     sk = truth_to_skeleton(truth)
-    tj = graph_junctions(edge_subset(sk, np.asarray(seen_edges, bool))) \
-        if seen_edges is not None else true_junctions(sk, points)
+    seen = np.asarray(seen_edges, bool) if seen_edges is not None else observed_edges(sk, points)
+    tj = graph_junctions(edge_subset(sk, seen))
     pred_hit, true_hit = junction_hits(pred, tj, tol_m)
     n_p, n_t = int(pred_hit.sum()), int(true_hit.sum())
     out = {"n_branchings": len(pred), "n_true_junctions": len(tj),
@@ -318,15 +318,17 @@ def branching_metrics(vc: VineCanes, truth: dict[str, np.ndarray], points: np.nd
     return out
 
 
-def visible_cane_metrics(vc: VineCanes, truth: dict[str, np.ndarray], seen_edges: np.ndarray,
-                         internode_m: float, rule, pruning_weight_kg: float | None = None) -> dict:
+def truth_metrics(vc: VineCanes, truth: dict[str, np.ndarray], seen_edges: np.ndarray,
+                  internode_m: float, rule, pruning_weight_kg: float | None = None,
+                  truth_rule=None) -> dict:
     """`rule_metrics` and `branching_metrics` of a cane model against the true canes and
-    junctions on the edges flagged in `seen_edges` (`skeleton.evaluate.visible.visible_edges`:
-    the truth the cameras see, the same for every input row, where the cloud's own truth
-    leaves out the wood its depth or masks lost)."""
+    junctions on the true edges flagged in `seen_edges`: those the model's cloud shows
+    (`observed_edges`, as `score_canes` takes them), or those the cameras see
+    (`skeleton.evaluate.visible.visible_edges`: the same truth for every input row, where a
+    cloud's own leaves out the wood its depth or masks lost)."""
     tc, seen = true_canes(truth, internode_m, seen_edges=seen_edges)
-    return {**rule_metrics(vc, tc, seen, rule, pruning_weight_kg),
-            **branching_metrics(vc, truth, None, seen_edges=seen_edges)}
+    return {**rule_metrics(vc, tc, seen, rule, pruning_weight_kg, truth_rule),
+            **branching_metrics(vc, truth, seen_edges=seen_edges)}
 
 
 def junction_kinds(truth: dict[str, np.ndarray], junctions: np.ndarray) -> np.ndarray:

@@ -11,11 +11,11 @@ the cloud holds: the same truth for every input row of a benchmark.
 
 from __future__ import annotations
 
-from typing import Iterator
+from typing import Iterable, Iterator
 
 import numpy as np
 
-from vinedata.geometry import sample_segments
+from vinedata.geometry import image_pixels, sample_segments
 
 from skeleton.evaluate.samples import edge_subset
 from skeleton.model import Skeleton
@@ -42,8 +42,8 @@ def truth_views(scan) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]] | N
     return views()
 
 
-def visible_edges(truth: Skeleton, views, margin_m: float = 0.01, step_m: float = 0.005
-                  ) -> np.ndarray:
+def visible_edges(truth: Skeleton, views: Iterable, margin_m: float = 0.01,
+                  step_m: float = 0.005) -> np.ndarray:
     """Flags of the true edges some image sees: a sample of the edge (every `step_m`) that
     projects into the image where the image's true depth lies within the edge's radius plus
     `margin_m` of the sample's depth (the surface seen there is this wood, not something in
@@ -57,16 +57,7 @@ def visible_edges(truth: Skeleton, views, margin_m: float = 0.01, step_m: float 
                                 step_m, midpoints=True)
     r = np.asarray(truth.radius, np.float64)[edge]
     for K, pose, depth in views:
-        T = np.linalg.inv(np.asarray(pose, np.float64))
-        q = pts @ T[:3, :3].T + T[:3, 3]
-        z = q[:, 2]
-        front = z > 1e-6
-        h, w = depth.shape
-        u = np.full(len(pts), -1, np.int64)
-        v = np.full(len(pts), -1, np.int64)
-        u[front] = np.rint(K[0, 0] * q[front, 0] / z[front] + K[0, 2])
-        v[front] = np.rint(K[1, 1] * q[front, 1] / z[front] + K[1, 2])
-        inside = front & (u >= 0) & (v >= 0) & (u < w) & (v < h)
+        u, v, z, inside = image_pixels(pts, pose, K, depth.shape, 1e-6)
         i = np.flatnonzero(inside & ~seen[edge])
         if not len(i):
             continue

@@ -37,6 +37,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from vinedata import format as F
+from vinedata.geometry import image_pixels
 
 
 def plant_mask(classes: np.ndarray) -> np.ndarray:
@@ -70,22 +71,6 @@ def _nearest_disparity(disp: np.ndarray, radius: int) -> np.ndarray:
     out = cv2.dilate(filled, np.ones((k, k), np.uint8))
     out[out < 0] = np.nan
     return out
-
-
-def _pixels(pts: np.ndarray, pose: np.ndarray, K: np.ndarray, shape: tuple[int, int],
-            min_depth_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Columns, rows, camera depth of `pts` in one image, and which land inside its frame."""
-    n = len(pts)
-    T = np.linalg.inv(np.asarray(pose, np.float64))
-    q = pts @ T[:3, :3].T + T[:3, 3]
-    z = q[:, 2]
-    front = z > min_depth_m
-    u = np.full(n, -1, np.int64)
-    v = np.full(n, -1, np.int64)
-    u[front] = np.rint(K[0, 0] * q[front, 0] / z[front] + K[0, 2])
-    v[front] = np.rint(K[1, 1] * q[front, 1] / z[front] + K[1, 2])
-    h, w = shape
-    return u, v, z, front & (u >= 0) & (v >= 0) & (u < w) & (v < h)
 
 
 @dataclass
@@ -125,7 +110,7 @@ def multiview_votes(points: np.ndarray, provenance: np.ndarray,
                 continue
             shape = fg.shape if fg is not None else disp.shape
             pose = np.asarray(poses[pair][pos], np.float64)
-            u, vv, z, inside = _pixels(pts, pose, K, shape, min_depth_m)
+            u, vv, z, inside = image_pixels(pts, pose, K, shape, min_depth_m)
             inside &= ~((provenance[:, 0] == pi) & (provenance[:, 1] == pos))
             idx = np.flatnonzero(inside)
             if fg is not None:

@@ -146,8 +146,8 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
                                    F.PAIRS.index(pair), pos, p)
                 if p.voxel_m > 0:  # thin each image early: full-size scans have ~5 M px each
                     keep, _ = voxel_downsample(ip.points, ip.classes, p.voxel_m)
-                    ip = ImagePoints(ip.points[keep], ip.colors[keep], ip.classes[keep],
-                                     ip.provenance[keep])
+                    ip = ImagePoints(*_subset(keep, ip.points, ip.colors, ip.classes,
+                                              ip.provenance))
                 per_image[pair].append(ip)
         initial = {pair: np.asarray(cams[pair].poses, float) for pair in pairs}
         t1 = time.perf_counter()
@@ -175,12 +175,17 @@ def scan_cloud(dataset_path: str | os.PathLike, scan_id: str, p: CloudParams,
     return out
 
 
+def _subset(keep: np.ndarray, *arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The same points (a mask or indices) of each per-point array."""
+    return tuple(a[keep] for a in arrays)
+
+
 def fuse(per_image: dict[str, list[ImagePoints]], poses: dict[str, np.ndarray], p: CloudParams,
          report: dict | None = None, cameras: dict[str, F.Camera] | None = None,
          class_maps: dict[str, list[np.ndarray]] | None = None,
          disparities: dict[str, list[np.ndarray]] | None = None) -> dict:
-    """Image clouds into one world cloud: placement, silhouette filter (with `cameras` and
-    `class_maps`), overlap filter, voxel downsampling."""
+    """Image clouds into one world cloud: placement, the multi-view checks (with `cameras` and
+    `class_maps`), overlap filter, voxel downsampling, outlier removal (when on), fragments."""
     pts, cols, cls, prov, dist = [], [], [], [], []
     for pair, images in per_image.items():
         for pos, ip in enumerate(images):
@@ -203,24 +208,24 @@ def fuse(per_image: dict[str, list[ImagePoints]], poses: dict[str, np.ndarray], 
                                           class_maps, disparities, p.silhouette_share,
                                           p.free_space_violations, p.multiview_average,
                                           p.silhouette_dilate_px, p.free_space_tolerance)
-        points, colors, classes, provenance, dist = (points[keep], colors[keep], classes[keep],
-                                                     provenance[keep], dist[keep])
+        points, colors, classes, provenance, dist = _subset(keep, points, colors, classes,
+                                                            provenance, dist)
         n_silhouette = len(points)
     if p.overlap_ratio is not None and n_raw:
         keep = overlap_filter(points, dist, p.overlap_ratio, p.overlap_voxel_m)
-        points, colors, classes, provenance = points[keep], colors[keep], classes[keep], provenance[keep]
+        points, colors, classes, provenance = _subset(keep, points, colors, classes, provenance)
     n_filtered = len(points)
     if p.voxel_m > 0 and len(points):
         keep, _ = voxel_downsample(points, classes, p.voxel_m)
         keep.sort()
-        points, colors, classes, provenance = points[keep], colors[keep], classes[keep], provenance[keep]
+        points, colors, classes, provenance = _subset(keep, points, colors, classes, provenance)
     if (p.statistical_neighbours > 0 or p.radius_min_points > 0) and len(points):
         keep = outlier_filter(points, classes, p.statistical_neighbours, p.statistical_std,
                               p.radius_min_points, p.radius_outlier_m)
-        points, colors, classes, provenance = points[keep], colors[keep], classes[keep], provenance[keep]
+        points, colors, classes, provenance = _subset(keep, points, colors, classes, provenance)
     if p.fragment_min_points > 1 and len(points):
         keep = fragment_filter(points, classes, p.fragment_min_points)
-        points, colors, classes, provenance = points[keep], colors[keep], classes[keep], provenance[keep]
+        points, colors, classes, provenance = _subset(keep, points, colors, classes, provenance)
     info = {"n_image_points": int(n_raw), "n_after_silhouette": int(n_silhouette),
             "n_after_overlap": int(n_filtered),
             "n_points": int(len(points)),

@@ -39,10 +39,11 @@ class CloudParams:
     # post; where the masks label old wood beside the post post, those points
     # (pole.off_post) become cordon (vinedata.clouds.pole.post_relabelling)
     fragment_min_points: int = 50  # drop isolated plant pieces of fewer points (0: keep all)
-    statistical_neighbours: int = 0  # open3d statistical outlier removal on the plant points
-    statistical_std: float = 2.0  # (vinedata.clouds.consistency.outlier_filter; 0: off) ...
-    radius_min_points: int = 0  # ... and radius outlier removal: fewer other plant points
-    radius_outlier_m: float = 0.01  # within this radius (0: off)
+    # open3d outlier removal on the plant points (vinedata.clouds.consistency.outlier_filter):
+    statistical_neighbours: int = 0  # statistical, over this many neighbours (0: off) ...
+    statistical_std: float = 2.0  # ... dropping points this many std above the mean distance
+    radius_min_points: int = 0  # radius: drop points with fewer other plant points (0: off) ...
+    radius_outlier_m: float = 0.01  # ... within this radius
     register: bool = True  # ICP refinement of the initial poses
     icp: ICPParams = field(default_factory=ICPParams)
     sgbm: SGBMParams = field(default_factory=SGBMParams)
