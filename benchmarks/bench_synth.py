@@ -1,7 +1,7 @@
 """Seconds per synthetic scan, `small` and `full` presets, measured side by side.
 
     .venv/bin/python benchmarks/bench_synth.py [--small N] [--full N] [--seed S] [--grey]
-        [--serial] [--both-ways]
+        [--serial] [--both-ways] [--no-pad]
 
 Prints wall and CPU seconds per scan for rendering (generate_scan, the stereo matcher
 included) and for writing one scan to HDF5, the machine's load average (the CPU is shared:
@@ -9,7 +9,8 @@ wall time under load is not the code's cost alone), and the full/small ratios. T
 small <= 5 s per scan. `--grey` adds, in the same run, `small` scans matched on the luma
 instead of the three colour channels (`SGBMParams(grey=True)`, an option); `--both-ways` adds
 `small` scans matched as generator version 4 did (the pair enlarged both ways, 5 x 5 window,
-P1 8 / P2 32); `--serial` adds
+P1 8 / P2 32); `--no-pad` adds `small` scans matched without the left border (as generator
+version 5 did: `SGBMParams(pad_left=False)`); `--serial` adds
 `small` scans with the matcher run after rendering (`generate_scan(match_threads=0)`, the
 schedule before the matcher threads; the same disparities) and prints the ratio. The
 `small` variants alternate scan by scan, so the host's load drifts into all of them alike.
@@ -68,6 +69,9 @@ def main() -> None:
     ap.add_argument("--both-ways", action="store_true",
                     help="also small scans matched on the pair enlarged both ways, 5 x 5 window, "
                          "P1 8 / P2 32 (the matcher of generator version 4)")
+    ap.add_argument("--no-pad", action="store_true",
+                    help="also small scans matched without the left border "
+                         "(SGBMParams(pad_left=False), the matcher of generator version 5)")
     args = ap.parse_args()
     from vinedata.clouds.stereo import SGBMParams
     from vinedata.synth import generate_scan
@@ -82,6 +86,8 @@ def main() -> None:
     if args.both_ways:
         variants["both"] = {"matcher": SGBMParams(upsample_rows=2, upsampled_block_size=5,
                                                   upsampled_p1_per_px=8, upsampled_p2_per_px=32)}
+    if args.no_pad:
+        variants["nopad"] = {"matcher": SGBMParams(pad_left=False)}
     rows = measure("small", args.small, args.seed, variants)
     if args.full:
         rows += measure("full", args.full, args.seed)
@@ -103,7 +109,8 @@ def main() -> None:
     by = {r["preset"]: r for r in rows}
     for name, what in (("serial", "matched after rendering (the schedule before)"),
                        ("grey", "matched on the luma"),
-                       ("both", "matched on the pair enlarged both ways (generator v4)")):
+                       ("both", "matched on the pair enlarged both ways (generator v4)"),
+                       ("nopad", "matched without the left border (generator v5)")):
         if name in by:
             g = by[name]
             print(f"small {what}: {g['wall'] + g['write']:.2f} s/scan wall, "

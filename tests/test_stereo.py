@@ -109,6 +109,24 @@ def test_sgbm_recovers_slanted_plane():
     assert np.nanmedian(err) < 0.35
 
 
+def test_sgbm_matches_the_left_border_when_padded():
+    d_true = FX * B / 0.8  # 50 px
+    left, right = _pair((d_true, 0.0))
+    p = SGBMParams(min_depth_m=0.5, max_depth_m=3.0, upsample=1)
+    d_min, n = disparity_range(FX, B, p)
+    assert d_min + n == 93  # the columns OpenCV leaves out of an unpadded match
+    border = (slice(10, -10), slice(60, 90))  # their match (u - 50) lies inside the right image
+    bare = sgbm_disparity(left, right, FX, B, SGBMParams(**{**p.to_dict(), "pad_left": False}))
+    assert np.isnan(bare[border]).all()
+    padded = sgbm_disparity(left, right, FX, B, p)
+    assert padded.shape == left.shape[:2]
+    assert np.isfinite(padded[border]).mean() > 0.9
+    assert np.nanmedian(np.abs(padded[border] - d_true)) < 0.25
+    # away from the border the padding changes (almost) nothing
+    inner = (slice(10, -10), slice(100, -10))
+    assert np.nanmedian(np.abs(padded[inner] - bare[inner])) < 1e-6
+
+
 def test_sgbm_bad_input():
     with pytest.raises(VineError, match="shapes differ"):
         sgbm_disparity(np.zeros((10, 10, 3), np.uint8), np.zeros((10, 12, 3), np.uint8), FX, B)

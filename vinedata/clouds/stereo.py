@@ -38,6 +38,12 @@ class SGBMParams:
     speckle_range: int = 2  # ... when their disparity varies by at most this (px)
     disp12_max_diff: int = 1  # left-right consistency check tolerance (px)
     pre_filter_cap: int = 63
+    pad_left: bool = True  # match the left border too (`_sgbm`): OpenCV leaves the first
+    # minDisparity + numDisparities columns of the left image invalid (24 % of a `small`
+    # image's width at 0.4 m); both images padded on the left by that many replicated
+    # columns, and cut back, give every pixel whose match lies inside the right image a
+    # disparity. On 12 `small` images the cane pixels within 0.5 px of the truth rose from
+    # 48.5 % to 58.1 % with the same error share among valid ones (docs/clouds.md)
     mode: str = "sgbm_3way"  # "sgbm", "hh" (full 8-path, slower) or "sgbm_3way"
     grey: bool = False  # match the pair's luma (cv2 RGB2GRAY) instead of its three colour
     # channels: a fifth less time, the same cane-pixel errors on 28 `small` images, GT F1 of
@@ -175,13 +181,18 @@ def match_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: 
     Semi-global matching with its left-right consistency check, uniqueness margin and
     speckle filter (`sgbm_disparity`), at full resolution where the search range allows,
     on images enlarged twice in width where they are narrower than 1000 px
-    (`SGBMParams.upsample`, `upsample_rows`, `upsampled_block_size`).
+    (`SGBMParams.upsample`, `upsample_rows`, `upsampled_block_size`), the left border
+    matched as well (`SGBMParams.pad_left`).
     """
     return sgbm_disparity(left, right, fx, baseline_m, params)
 
 
 def _sgbm(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: float,
           p: SGBMParams) -> np.ndarray:
+    """One OpenCV SGBM match at the images' own size. OpenCV computes no disparity for the
+    first minDisparity + numDisparities columns (a match there could lie left of the right
+    image); with `p.pad_left` both images get that many replicated columns on the left,
+    cut off the result, so a pixel whose match does lie inside the right image is matched."""
     import cv2
 
     channels = 1 if left.ndim == 2 else left.shape[2]
@@ -190,13 +201,17 @@ def _sgbm(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: float,
     modes = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "hh": cv2.STEREO_SGBM_MODE_HH,
              "sgbm_3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY}
     bs = int(p.block_size)
+    pad = d_min + n_disp if p.pad_left else 0
+    if pad:
+        left = cv2.copyMakeBorder(np.ascontiguousarray(left), 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+        right = cv2.copyMakeBorder(np.ascontiguousarray(right), 0, 0, pad, 0, cv2.BORDER_REPLICATE)
     matcher = cv2.StereoSGBM_create(
         minDisparity=d_min, numDisparities=n_disp, blockSize=bs,
         P1=p.p1_per_px * channels * bs * bs, P2=p.p2_per_px * channels * bs * bs,
         disp12MaxDiff=p.disp12_max_diff, preFilterCap=p.pre_filter_cap,
         uniquenessRatio=p.uniqueness_ratio, speckleWindowSize=p.speckle_window_size,
         speckleRange=p.speckle_range, mode=modes[p.mode])
-    raw = matcher.compute(np.ascontiguousarray(left), np.ascontiguousarray(right))
+    raw = matcher.compute(np.ascontiguousarray(left), np.ascontiguousarray(right))[:, pad:]
     # OpenCV returns fixed point with 4 fractional bits; invalid pixels are below minDisparity.
     disp = raw.astype(np.float32) / 16.0
     disp[raw < d_min * 16] = np.nan

@@ -24,7 +24,8 @@ import numpy as np
 from vinedata import format as F
 from vinedata.parallel import check_stop, check_workers, map_jobs
 
-GENERATOR_VERSION = 5  # 5: the matcher enlarges the columns alone, 3 x 3 window
+GENERATOR_VERSION = 6  # 6: the matcher matches the left border too (SGBMParams.pad_left);
+#                        5: the matcher enlarges the columns alone, 3 x 3 window
 #                        (SGBMParams.upsample_rows, upsampled_block_size); 4: the matcher runs
 #                        on images enlarged twice below 1000 px (SGBMParams.upsample); 3: field
 #                        pruning weights; 2: disparity/ holds the matcher's estimate; 1: the
