@@ -29,8 +29,10 @@ class CloudParams:
     silhouette_share: float | None = 0.9  # keep plant points that this share of the other
     # images see on a plant pixel (vinedata.clouds.consistency); None disables
     silhouette_dilate_px: int = 1  # the other images' plant pixels dilated by this much
-    free_space_violations: int | None = 0  # ... and that float in front of the surface at
-    # most this many other images see (None: no free-space check)
+    free_space_violations: int | None = 1  # ... and that float in front of the surface at
+    # most this many other images see (None: no free-space check). 1 since 2026-12-25 (0
+    # before): with the left border matched, GT F1 against what the cameras see +0.012 to
+    # +0.019 on three 12-scan seeds (docs/clouds.md, "One free-space violation")
     free_space_tolerance: float = 0.015  # in front by more than this share of the depth
     multiview_average: bool = True  # plant points moved to the mean of the other images'
     # agreeing observations of them (vinedata.clouds.consistency.multiview_average)
