@@ -89,6 +89,27 @@ def test_free_space_violation_counts_images_that_saw_through_the_point():
     assert free_space_votes(near, prov[:1], poses, cams, disp, tolerance=0.01).tolist() == [1]
 
 
+def test_the_default_free_space_check_lets_one_image_dissent():
+    from vinedata.clouds.params import CloudParams
+
+    poses, cams, _ = _setup()
+    fb = FX * 0.1
+    # a cane point at 1 m, from image 0, in front of a wall at 2 m that images 1 and 2 see
+    disp = {"side": [np.full((H, W), fb / 2.0, np.float32) for _ in range(3)]}
+    pts, classes = np.array([[0.0, 0.0, 1.0]]), np.array([F.CANE])
+    prov = np.zeros((1, 4), np.int32)
+    n = CloudParams().free_space_violations
+    assert n == 1
+
+    def kept(max_violations):
+        return consistency_filter(pts, classes, prov, poses, cams, None, disp, None,
+                                  max_violations, average=False)[0].tolist()
+
+    assert kept(n) == [False]  # two images saw through it
+    disp["side"][1][:] = np.nan  # now only image 2 does
+    assert kept(n) == [True] and kept(0) == [False]
+
+
 def test_fragment_filter_drops_small_isolated_plant_pieces():
     from vinedata.clouds.consistency import fragment_filter
 

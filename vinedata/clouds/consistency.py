@@ -189,7 +189,7 @@ def consistency_filter(points: np.ndarray, classes: np.ndarray, provenance: np.n
                        poses: Mapping[str, np.ndarray], cameras: Mapping[str, F.Camera],
                        class_maps: Mapping[str, Sequence[np.ndarray]],
                        disparities: Mapping[str, Sequence[np.ndarray]] | None,
-                       share: float | None = 0.9, max_violations: int | None = 0,
+                       share: float | None = 0.9, max_violations: int | None = 1,
                        average: bool = True, dilate_px: int = 1, tolerance: float = 0.015
                        ) -> tuple[np.ndarray, np.ndarray]:
     """(keep mask, points) after the silhouette (`share`) and free-space (`max_violations`)
