@@ -846,3 +846,8 @@ def test_cane_metrics_against_the_truth_the_cameras_see():
     assert m["recall"] == 1.0 and m["precision"] == pytest.approx(5 / 6)
     assert m["n_true_junctions"] == 7
     assert m["junction_precision"] == m["junction_recall"] == pytest.approx(6 / 7)
+    # branching_metrics needs one of the two truths to score against
+    from skeleton.canes.truth import branching_metrics
+
+    with pytest.raises(ValueError, match="points or the seen edges"):
+        branching_metrics(vc, truth)

@@ -287,8 +287,9 @@ def score_canes(skel: Skeleton, points: np.ndarray, classes: np.ndarray | None,
     vc = rule.apply(model.run(skel, points, classes, scan_id=scan_id, views=views),
                     pruning_weight_kg)
     seconds = time.perf_counter() - t0
-    seen = observed_edges(Skeleton.from_graph(truth["nodes"], truth["edges"], truth["radius"]),
-                          points)
+    from skeleton.evaluate.truth import truth_to_skeleton
+
+    seen = observed_edges(truth_to_skeleton(truth), points)
     return {**truth_metrics(vc, truth, seen, model.internode_m, rule, pruning_weight_kg,
                             truth_rule), "seconds": seconds}, vc
 
@@ -301,6 +302,8 @@ def branching_metrics(vc: VineCanes, truth: dict[str, np.ndarray], points: np.nd
     from skeleton.evaluate.samples import edge_subset
     from skeleton.evaluate.truth import graph_junctions, junction_hits, truth_to_skeleton
 
+    if points is None and seen_edges is None:
+        raise ValueError("branching_metrics needs the cloud's points or the seen edges")
     pred = vc.branchings()
     sk = truth_to_skeleton(truth)
     seen = np.asarray(seen_edges, bool) if seen_edges is not None else observed_edges(sk, points)

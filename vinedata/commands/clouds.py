@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from vinedata.cli_util import add_dask, add_json, add_overwrite, add_scans, add_workers, print_json
+from vinedata.clouds.params import CloudParams
 
 PLY_SUBSETS = ("all", "cane", "cordon")
 
@@ -56,10 +57,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="keep cane/cordon/post points that at least SHARE of the scan's other "
                         "images see on a plant pixel of their class map (drops block matching's "
                         "smeared cane pixels); 0 disables (default: 0.9)")
-    p.add_argument("--free-space", type=int, default=1, metavar="N",
+    p.add_argument("--free-space", type=int, default=CloudParams.free_space_violations, metavar="N",
                    help="... and that float in front of the surface at most N other images "
                         "see there (their own disparity says they saw through the point); "
-                        "-1 disables (default: 1, as CloudParams)")
+                        f"-1 disables (default: {CloudParams.free_space_violations})")
     p.add_argument("--min-fragment", type=int, default=50, metavar="N",
                    help="drop isolated pieces of plant points (1 cm-connected) with fewer than "
                         "N points; 0 keeps all (default: 50)")
