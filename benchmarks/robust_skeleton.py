@@ -19,7 +19,9 @@ two leaves, `loop_angle_deg=180`), and `graph` without `axis_nodes`
 cloud's noise sets (`axis_noise_rms=0`), without radius debiasing (`debias=False`), with the
 paper's radius smoothing between every two segments instead of along chains only
 (`radius_step_m=0`), without the radii's Huber weights (`radius_huber=0`), without pruning of
-redundant edges, without gap bridges (`bridge_m=0`).
+redundant edges, without gap bridges (`bridge_m=0`), with the paper's 30 mm barb length
+(`barb_length_m=0.03`; ours 20 mm), without the second pass with the longer barbs a noisy
+cloud's measured σ calls for (`barb_noise=0`).
 """
 
 from __future__ import annotations
@@ -49,7 +51,9 @@ VARIANTS = {"graph": ("graph", {}), "graph-paper": ("graph-paper", {}),
             "graph, no chain smoothing": ("graph", {"radius_step_m": 0.0}),
             "graph, no radius Huber": ("graph", {"radius_huber": 0.0}),
             "graph, no pruning": ("graph", {"prune_redundant": False}),
-            "graph, no bridges": ("graph", {"bridge_m": 0.0})}
+            "graph, no bridges": ("graph", {"bridge_m": 0.0}),
+            "graph, paper's 30 mm barbs": ("graph", {"barb_length_m": 0.03}),
+            "graph, no noise barbs": ("graph", {"barb_noise": 0.0})}
 
 
 def clouds(noise_m: float, gaps: float, n_vines: int, n_seeds: int):

@@ -13,7 +13,8 @@ from typing import Any
 PAPER: dict[str, Any] = {"neighbour_radius_m": 0.025, "fit": "line", "prior_factor": 1.0,
                          "axis_radius_m": 0.0, "prune_redundant": False, "debias": False,
                          "radius_step_m": 0.0, "radius_huber": 0.0,
-                         "smooth_iterations": 0, "bridge_m": 0.0, "loop_angle_deg": 180.0}
+                         "smooth_iterations": 0, "bridge_m": 0.0, "loop_angle_deg": 180.0,
+                         "barb_length_m": 0.03, "barb_noise": 0.0}
 
 # name -> ("module:class", parameters the name fixes)
 METHODS: dict[str, tuple[str, dict[str, Any]]] = {

@@ -479,6 +479,37 @@ def test_run_times_every_step_of_the_pipeline():
             "topology", "assign_points", "fit_lines", "estimate_radii"} <= set(t)
 
 
+@pytest.mark.parametrize("seed", [2, 3])
+def test_a_4_cm_lateral_keeps_its_junction_where_the_papers_30_mm_barbs_cut_it(seed):
+    # a 3 mm lateral standing 4 cm off a 5 mm cane: its MST leaf chain is 25-30 mm long
+    main = polyline(line([0, 0, 1.0], [0.6, 0, 1.0], 61), 0.005)
+    lateral = polyline(line([0.3, 0, 1.0], [0.3, 0, 1.04], 8), 0.003)
+    pts = sample_visible(join(main, lateral), seed=seed, noise_m=0.001)
+    ours = GraphSkeletonizer().run(pts)
+    paper_barbs = GraphSkeletonizer(barb_length_m=0.03, barb_noise=0).run(pts)
+    assert (degrees(ours) >= 3).sum() == 1
+    assert abs(ours.nodes[:, 2].max() - 1.04) < 0.006
+    assert (degrees(paper_barbs) >= 3).sum() == 0
+    assert paper_barbs.nodes[:, 2].max() < 1.01
+
+
+def test_a_noisy_cloud_is_skeletonized_again_with_the_longer_barbs_its_noise_calls_for():
+    truth = vine_skeleton(0)
+
+    def same(a: Skeleton, b: Skeleton) -> bool:
+        return a.nodes.shape == b.nodes.shape and np.allclose(a.nodes, b.nodes) \
+            and np.array_equal(a.edges, b.edges) and np.allclose(a.radius, b.radius)
+
+    # 1 mm: σ ≈ 1 mm, 11σ under the 20 mm barbs: one pass, as without the step
+    calm = sample_visible(truth, seed=0, noise_m=0.001)
+    assert same(GraphSkeletonizer().run(calm), GraphSkeletonizer(barb_noise=0).run(calm))
+    # 4 mm: 11σ over the 30 mm cap: the second pass is the one with 30 mm barbs
+    noisy = sample_visible(truth, seed=0, noise_m=0.004)
+    ours = GraphSkeletonizer().run(noisy)
+    assert same(ours, GraphSkeletonizer(barb_length_m=0.03, barb_noise=0).run(noisy))
+    assert not same(ours, GraphSkeletonizer(barb_noise=0).run(noisy))
+
+
 def test_parameters_round_trip_and_are_what_the_skeleton_records():
     from sklearn.base import clone
 
@@ -496,7 +527,8 @@ def test_parameters_round_trip_and_are_what_the_skeleton_records():
     # lack those keys)
     assert list(sk.params.items()) == [
         ("method", "graph"), ("voxel_m", 0.015), ("neighbour_radius_m", 0.035),
-        ("barb_length_m", 0.03), ("loop_length_m", 0.22), ("segment_m", 0.06),
+        ("barb_length_m", 0.02), ("barb_noise", 11.0), ("barb_max_m", 0.03),
+        ("loop_length_m", 0.22), ("segment_m", 0.06),
         ("min_cluster_points", 8), ("min_cluster_m", 0.04), ("close_cycles", True),
         ("loop_angle_deg", 45.0), ("axis_radius_m", 0.05), ("axis_noise_rms", 2.0),
         ("smooth_iterations", 0), ("prune_redundant", True), ("fit", "joint"),

@@ -46,7 +46,14 @@ class GraphSkeletonizer(Skeletonizer):
     neighbour_radius_m : r_s of the locally connected graph (the paper's starting point
         is 25 mm; 35 mm joins the gaps stereo leaves in occluded canes, halving clusters on
         fused synthetic stereo clouds at equal F1).
-    barb_length_m : δ_b, shorter leaf branches are removed (30 mm).
+    barb_length_m : δ_b, shorter leaf branches are removed (20 mm; the paper's 30 mm
+        also removes the first 2-3 cm of short laterals, and with them the junction).
+    barb_noise, barb_max_m : a noisier cloud grows longer barbs, and they steer the
+        topology and the fit: where the fit measures a noise σ (`fit.noise_variance`) with
+        barb_noise·σ over barb_length_m, the steps from barb removal on run again with
+        barbs up to barb_noise·σ, at most barb_max_m (11, 30 mm: stereo clouds measure σ
+        1.1-1.5 mm and keep 20 mm; under 3 mm of noise 30 mm lifts F1 0.903 -> 0.925;
+        0: never).
     loop_length_m : δ_l, the MST distance two leaves need before a cycle between them is
         closed (220 mm).
     segment_m : target segment length along a topological edge (60 mm).
@@ -97,10 +104,12 @@ class GraphSkeletonizer(Skeletonizer):
 
     method = "graph"
     positive = ("voxel_m", "neighbour_radius_m", "segment_m", "assign_m", "loop_angle_deg")
-    optional = ("axis_radius_m", "axis_noise_rms", "bridge_m", "radius_step_m", "radius_huber")
+    optional = ("axis_radius_m", "axis_noise_rms", "bridge_m", "radius_step_m", "radius_huber",
+                "barb_noise", "barb_max_m")
 
     def __init__(self, voxel_m: float = 0.015, neighbour_radius_m: float = 0.035,
-                 barb_length_m: float = 0.03, loop_length_m: float = 0.22,
+                 barb_length_m: float = 0.02, barb_noise: float = 11.0,
+                 barb_max_m: float = 0.03, loop_length_m: float = 0.22,
                  segment_m: float = 0.06, min_cluster_points: int = 8,
                  min_cluster_m: float = 0.04, close_cycles: bool = True,
                  loop_angle_deg: float = 45.0, axis_radius_m: float = 0.05,
@@ -115,6 +124,8 @@ class GraphSkeletonizer(Skeletonizer):
         self.voxel_m = voxel_m
         self.neighbour_radius_m = neighbour_radius_m
         self.barb_length_m = barb_length_m
+        self.barb_noise = barb_noise
+        self.barb_max_m = barb_max_m
         self.loop_length_m = loop_length_m
         self.segment_m = segment_m
         self.min_cluster_points = min_cluster_points
@@ -200,12 +211,25 @@ def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Sk
             closing = continuing_closures(closing, tree, nodes, p.loop_angle_deg)
         adj = closed_forest(tree, closing, nodes, keep)
     # §IV-C2: loops, barbs, topology, lines along it
+    sk, sigma2 = fitted_skeleton(adj, nodes, pts, p, params, timer, p.barb_length_m)
+    barb_m = min(p.barb_noise * np.sqrt(sigma2), p.barb_max_m)
+    if barb_m > p.barb_length_m:  # a noisy cloud: its longer barbs out before the topology
+        sk, _ = fitted_skeleton(adj, nodes, pts, p, params, timer, barb_m)
+    if len(sk.edges) == 0:
+        _warn_empty(len(pts), len(nodes))
+    return sk
+
+
+def fitted_skeleton(adj, nodes: np.ndarray, pts: np.ndarray, p: GraphSkeletonizer, params: dict,
+                    timer: StepTimer, barb_m: float) -> tuple[Skeleton, float]:
+    """§IV-C2 on the closed forest `adj`: barbs shorter than `barb_m` removed, topology,
+    lines and radii fitted, our refinements; the skeleton and the noise variance the fit
+    measured (0 where no segment had enough points)."""
     with timer("remove_barbs"):
-        adj = remove_barbs(adj, nodes, p.barb_length_m, keep=detect_loops(adj))
+        adj = remove_barbs(adj, nodes, barb_m, keep=detect_loops(adj))
     topo, endpoints, segments, seg_topo, fit_pts, seg, r = fit_topology(adj, nodes, pts, p, timer)
     if len(segments) == 0:
-        _warn_empty(len(pts), len(nodes))
-        return Skeleton.empty(params)
+        return Skeleton.empty(params), 0.0
     if p.prune_redundant:
         with timer("prune_redundant"):
             if p.fit != "joint":  # the tube test needs radii: take the mean point distance
@@ -213,7 +237,7 @@ def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Sk
             extra = redundant_edges(topo, adj, endpoints, segments, seg_topo, r, p.voxel_m / 2)
         if extra.any():
             with timer("remove_barbs"):
-                adj = remove_barbs(drop_edges(adj, topo, extra), nodes, p.barb_length_m)
+                adj = remove_barbs(drop_edges(adj, topo, extra), nodes, barb_m)
             topo, endpoints, segments, seg_topo, fit_pts, seg, r = fit_topology(
                 adj, nodes, fit_pts, p, timer)
     # the fit moved lines onto their axes; points are re-associated with the moved lines
@@ -229,8 +253,9 @@ def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Sk
         dist = point_distances(fit_pts, seg, endpoints, segments)
         radius = estimate_radii(dist, seg, segments, len(endpoints), p.radius_prior_m,
                                 p.prior_factor, p.smooth_factor, (p.radius_min_m, p.radius_max_m))
+        sigma2 = noise_variance(dist, seg, len(segments), radius)
         if p.debias or p.radius_step_m > 0 or p.radius_huber > 0:
-            radius = noise_aware_radii(dist, seg, segments, len(endpoints), radius, p)
+            radius = noise_aware_radii(dist, seg, segments, len(endpoints), radius, p, sigma2)
     endpoints, segments = compact(endpoints, segments)
     sk = Skeleton.from_graph(endpoints, segments, radius, params)
     if p.bridge_m > 0:
@@ -238,18 +263,17 @@ def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Sk
             sk = bridge_gaps(sk, p.bridge_m)
     with timer("drop_short_clusters"):
         sk = drop_short_clusters(sk, p.min_cluster_m)
-    if len(sk.edges) == 0:
-        _warn_empty(len(pts), len(nodes))
-    return sk
+    return sk, sigma2
 
 
 def noise_aware_radii(dist: np.ndarray, seg: np.ndarray, segments: np.ndarray, n_endpoints: int,
-                      radius: np.ndarray, p: GraphSkeletonizer, reweightings: int = 3
-                      ) -> np.ndarray:
+                      radius: np.ndarray, p: GraphSkeletonizer, sigma2: float | None = None,
+                      reweightings: int = 3) -> np.ndarray:
     """The radii again with what the cloud's noise says: σ² (`fit.noise_variance`, on the
-    first radii's thick wood) sets the smoothing along chains (`radius_step_m`), the
-    Huber weights of the points (`radius_huber`) and the debiasing (`debias`)."""
-    sigma2 = noise_variance(dist, seg, len(segments), radius)
+    first radii's thick wood, unless given) sets the smoothing along chains (`radius_step_m`),
+    the Huber weights of the points (`radius_huber`) and the debiasing (`debias`)."""
+    if sigma2 is None:
+        sigma2 = noise_variance(dist, seg, len(segments), radius)
     args = (dist, seg, segments, n_endpoints, p.radius_prior_m, p.prior_factor, p.smooth_factor,
             (p.radius_min_m, p.radius_max_m))
     if p.radius_step_m > 0:  # (without it the solve is the first one's)
@@ -289,4 +313,4 @@ def _warn_empty(n_points: int, n_voxels: int) -> None:
                   "enough to keep", RuntimeWarning, stacklevel=4)
 
 
-__all__ = ["GraphSkeletonizer", "skeletonize", "fit_topology", "StepTimer"]
+__all__ = ["GraphSkeletonizer", "skeletonize", "fitted_skeleton", "fit_topology", "StepTimer"]
