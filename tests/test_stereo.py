@@ -127,11 +127,30 @@ def test_sgbm_matches_the_left_border_when_padded():
     assert np.nanmedian(np.abs(padded[inner] - bare[inner])) < 1e-6
 
 
+def test_an_image_narrower_than_the_search_is_matched_when_padded():
+    d_true = FX * B / 0.8  # 50 px
+    left, right = _pair((d_true, 0.0), w=84)
+    p = SGBMParams(min_depth_m=0.5, max_depth_m=3.0, upsample=1)
+    d_min, n = disparity_range(FX, B, p)
+    assert d_min < 84 < d_min + n  # wider than minDisparity, narrower than the search
+    with pytest.raises(VineError, match="cannot search disparities .* unpadded"):
+        sgbm_disparity(left, right, FX, B, SGBMParams(**{**p.to_dict(), "pad_left": False}))
+    d = sgbm_disparity(left, right, FX, B, p)
+    assert d.shape == left.shape[:2]
+    inside = (slice(10, -10), slice(60, 80))  # their match (u - 50) lies in the right image
+    assert np.isfinite(d[inside]).mean() > 0.9
+    assert np.nanmedian(np.abs(d[inside] - d_true)) < 0.25
+
+
 def test_sgbm_bad_input():
     with pytest.raises(VineError, match="shapes differ"):
         sgbm_disparity(np.zeros((10, 10, 3), np.uint8), np.zeros((10, 12, 3), np.uint8), FX, B)
-    with pytest.raises(VineError, match="cannot search disparities"):
-        sgbm_disparity(np.zeros((32, 32), np.uint8), np.zeros((32, 32), np.uint8), FX, B)
+    with pytest.raises(VineError, match="cannot search disparities 6..102 unpadded"):
+        sgbm_disparity(np.zeros((32, 32), np.uint8), np.zeros((32, 32), np.uint8), FX, B,
+                       SGBMParams(pad_left=False))
+    # padded, an image must still be wider than minDisparity (6 px at 6 m here)
+    with pytest.raises(VineError, match="cannot search disparities 6..102;"):
+        sgbm_disparity(np.zeros((32, 6), np.uint8), np.zeros((32, 6), np.uint8), FX, B)
     with pytest.raises(VineError, match="unknown SGBM mode"):
         sgbm_disparity(np.zeros((32, 32), np.uint8), np.zeros((32, 32), np.uint8), FX, B,
                        SGBMParams(mode="fast"))

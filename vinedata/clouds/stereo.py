@@ -168,10 +168,13 @@ def upsampled_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline
 
 
 def _check_width(width: int, d_min: int, n_disp: int, p: SGBMParams) -> None:
-    if d_min + n_disp >= width:
+    """An image must be wider than the columns OpenCV leaves unmatched: minDisparity +
+    numDisparities of them, or with `pad_left` only minDisparity (the pixels further right
+    can match, at the disparities up to their column)."""
+    if (d_min if p.pad_left else d_min + n_disp) >= width:
         raise VineError(f"SGBM: a {width}-px-wide image cannot search disparities "
-                        f"{d_min}..{d_min + n_disp}; narrow the depth range "
-                        f"({p.min_depth_m}..{p.max_depth_m} m)")
+                        f"{d_min}..{d_min + n_disp}{'' if p.pad_left else ' unpadded'}; narrow "
+                        f"the depth range ({p.min_depth_m}..{p.max_depth_m} m)")
 
 
 def match_disparity(left: np.ndarray, right: np.ndarray, fx: float, baseline_m: float,
