@@ -51,8 +51,8 @@ class GraphSkeletonizer(Skeletonizer):
     barb_noise, barb_max_m : a noisier cloud grows longer barbs, and they steer the
         topology and the fit: where the fit measures a noise σ (`fit.noise_variance`) with
         barb_noise·σ over barb_length_m, the steps from barb removal on run again with
-        barbs up to barb_noise·σ, at most barb_max_m (11, 30 mm: stereo clouds measure σ
-        1.1-1.5 mm and keep 20 mm; under 3 mm of noise 30 mm lifts F1 0.903 -> 0.925;
+        barbs up to barb_noise·σ, at most barb_max_m (11, 30 mm: fused stereo clouds measure σ
+        0.7-1.7 mm and keep 20 mm; under 3 mm of noise 30 mm lifts F1 0.903 -> 0.925;
         0: never).
     loop_length_m : δ_l, the MST distance two leaves need before a cycle between them is
         closed (220 mm).
