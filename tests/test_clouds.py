@@ -341,3 +341,21 @@ def test_bad_stereo_inputs_name_scan_pair_and_position(tiny_h5, tmp_path, capsys
     assert len(err.splitlines()) == 1
     assert "scan scan000 image side/0: left image is 40x32, right 36x32" in err
     assert not out.exists()  # older format versions: tests/test_format.py
+
+
+def test_the_clouds_command_defaults_are_cloud_params():
+    import argparse
+
+    from vinedata.clouds.params import CloudParams
+    from vinedata.commands.clouds import add_arguments, cloud_params
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    assert CloudParams(**cloud_params(p.parse_args(["in.h5", "out.h5"]))) == CloudParams()
+    # 0 / -1 switch a check off: None in CloudParams
+    off = CloudParams(**cloud_params(p.parse_args(
+        ["in.h5", "out.h5", "--silhouette", "0", "--free-space", "-1", "--overlap-ratio", "0",
+         "--no-icp"])))
+    assert off.silhouette_share is None and off.free_space_violations is None
+    assert off.overlap_ratio is None and off.register is False
+    assert "(default: 1)" in " ".join(a.help for a in p._actions if a.dest == "free_space")

@@ -211,20 +211,29 @@ def skeletonize(points, p: GraphSkeletonizer, timings: dict | None = None) -> Sk
             closing = continuing_closures(closing, tree, nodes, p.loop_angle_deg)
         adj = closed_forest(tree, closing, nodes, keep)
     # §IV-C2: loops, barbs, topology, lines along it
-    sk, sigma2 = fitted_skeleton(adj, nodes, pts, p, params, timer, p.barb_length_m)
-    barb_m = min(p.barb_noise * np.sqrt(sigma2), p.barb_max_m)
-    if barb_m > p.barb_length_m:  # a noisy cloud: its longer barbs out before the topology
-        sk, _ = fitted_skeleton(adj, nodes, pts, p, params, timer, barb_m)
+    sk, sigma2 = fitted_skeleton(adj, nodes, pts, p, params, timer, p.barb_length_m,
+                                 final=False)
+    if sk is None:  # a noisy cloud: its longer barbs out before the topology, and again
+        sk, _ = fitted_skeleton(adj, nodes, pts, p, params, timer, noise_barb_m(p, sigma2))
     if len(sk.edges) == 0:
         _warn_empty(len(pts), len(nodes))
     return sk
 
 
+def noise_barb_m(p: GraphSkeletonizer, sigma2: float) -> float:
+    """The barb length a cloud of noise variance `sigma2` calls for: barb_noise·σ, at most
+    barb_max_m (0 with `barb_noise` 0)."""
+    return min(p.barb_noise * float(np.sqrt(sigma2)), p.barb_max_m)
+
+
 def fitted_skeleton(adj, nodes: np.ndarray, pts: np.ndarray, p: GraphSkeletonizer, params: dict,
-                    timer: StepTimer, barb_m: float) -> tuple[Skeleton, float]:
+                    timer: StepTimer, barb_m: float, final: bool = True
+                    ) -> tuple[Skeleton | None, float]:
     """§IV-C2 on the closed forest `adj`: barbs shorter than `barb_m` removed, topology,
     lines and radii fitted, our refinements; the skeleton and the noise variance the fit
-    measured (0 where no segment had enough points)."""
+    measured (0 where no segment had enough points). Not `final`: where that noise calls
+    for barbs longer than `barb_m` (`noise_barb_m`), (None, σ²) as soon as σ² is known,
+    without the steps after it, for the caller to run again with them."""
     with timer("remove_barbs"):
         adj = remove_barbs(adj, nodes, barb_m, keep=detect_loops(adj))
     topo, endpoints, segments, seg_topo, fit_pts, seg, r = fit_topology(adj, nodes, pts, p, timer)
@@ -254,6 +263,8 @@ def fitted_skeleton(adj, nodes: np.ndarray, pts: np.ndarray, p: GraphSkeletonize
         radius = estimate_radii(dist, seg, segments, len(endpoints), p.radius_prior_m,
                                 p.prior_factor, p.smooth_factor, (p.radius_min_m, p.radius_max_m))
         sigma2 = noise_variance(dist, seg, len(segments), radius)
+        if not final and noise_barb_m(p, sigma2) > barb_m:
+            return None, sigma2
         if p.debias or p.radius_step_m > 0 or p.radius_huber > 0:
             radius = noise_aware_radii(dist, seg, segments, len(endpoints), radius, p, sigma2)
     endpoints, segments = compact(endpoints, segments)
@@ -313,4 +324,5 @@ def _warn_empty(n_points: int, n_voxels: int) -> None:
                   "enough to keep", RuntimeWarning, stacklevel=4)
 
 
-__all__ = ["GraphSkeletonizer", "skeletonize", "fitted_skeleton", "fit_topology", "StepTimer"]
+__all__ = ["GraphSkeletonizer", "skeletonize", "fitted_skeleton", "noise_barb_m", "fit_topology",
+           "StepTimer"]

@@ -37,7 +37,10 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from vinedata import format as F
+from vinedata.clouds.params import CloudParams
 from vinedata.geometry import image_pixels
+
+_D = CloudParams()  # the defaults of the checks below
 
 
 def plant_mask(classes: np.ndarray) -> np.ndarray:
@@ -189,12 +192,15 @@ def consistency_filter(points: np.ndarray, classes: np.ndarray, provenance: np.n
                        poses: Mapping[str, np.ndarray], cameras: Mapping[str, F.Camera],
                        class_maps: Mapping[str, Sequence[np.ndarray]],
                        disparities: Mapping[str, Sequence[np.ndarray]] | None,
-                       share: float | None = 0.9, max_violations: int | None = 1,
-                       average: bool = True, dilate_px: int = 1, tolerance: float = 0.015
+                       share: float | None = _D.silhouette_share,
+                       max_violations: int | None = _D.free_space_violations,
+                       average: bool = _D.multiview_average, dilate_px: int = _D.silhouette_dilate_px,
+                       tolerance: float = _D.free_space_tolerance
                        ) -> tuple[np.ndarray, np.ndarray]:
     """(keep mask, points) after the silhouette (`share`) and free-space (`max_violations`)
     checks and the multi-view average, in one projection pass; None switches a check off.
-    Background points and points no other image sees are kept as they are."""
+    Background points and points no other image sees are kept as they are. The defaults
+    are `CloudParams`' (`vine data clouds`')."""
     plant = plant_mask(classes)
     keep = np.ones(len(points), bool)
     out = np.array(points, copy=True)

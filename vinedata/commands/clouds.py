@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 
 from vinedata.cli_util import add_dask, add_json, add_overwrite, add_scans, add_workers, print_json
-from vinedata.clouds.params import CloudParams
+from vinedata.clouds.params import DISPARITY_SOURCES, LABEL_SOURCES, CloudParams
 
 PLY_SUBSETS = ("all", "cane", "cordon")
+# every default below is CloudParams' (one home; `cloud_params` maps the options back)
+D = CloudParams()
 
 
 def _nonneg_float(s: str) -> float:
@@ -31,49 +33,77 @@ def _count_and_number(s: str) -> tuple[int, float]:
     return k, x
 
 
+def _off(value, off):
+    """An option's value for a CloudParams field whose None switches its step off."""
+    return off if value is None else value
+
+
+def cloud_params(args: argparse.Namespace) -> dict:
+    """The CloudParams fields the options set (0 / -1 switching a check off is None there)."""
+    return dict(labels=args.labels, disparity=args.disparity, dilate_px=args.dilate,
+                voxel_m=args.voxel, pixel_step=args.pixel_step,
+                overlap_ratio=args.overlap_ratio if args.overlap_ratio > 0 else None,
+                silhouette_share=args.silhouette if args.silhouette > 0 else None,
+                free_space_violations=args.free_space if args.free_space >= 0 else None,
+                fragment_min_points=args.min_fragment,
+                statistical_neighbours=args.statistical_outliers[0],
+                statistical_std=args.statistical_outliers[1],
+                radius_min_points=args.radius_outliers[0],
+                radius_outlier_m=args.radius_outliers[1],
+                multiview_average=not args.no_average,
+                relabel_post=not args.no_post_geometry,
+                register=not args.no_icp)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", help="dataset file (.h5)")
     p.add_argument("out", help="clouds file to write (.h5)")
     p.add_argument("--masks", metavar="MASKS.h5",
                    help="predicted masks file (vine train predict); classes come from it")
-    p.add_argument("--labels", choices=("labels", "truth"), default="labels",
+    p.add_argument("--labels", choices=LABEL_SOURCES, default=D.labels,
                    help="class source without --masks: the dataset's labels (255 where "
-                        "unlabelled) or synthetic truth/classes (default: labels)")
-    p.add_argument("--disparity", choices=("auto", "stored", "sgbm", "truth"), default="auto",
+                        f"unlabelled) or synthetic truth/classes (default: {D.labels})")
+    p.add_argument("--disparity", choices=DISPARITY_SOURCES, default=D.disparity,
                    help="stored disparity (a release's, or the matcher's that vine data synth "
                         "stores), the project's matcher run on the images now (sgbm), stored "
                         "where present else sgbm (auto), or the synthetic TRUE disparity from "
-                        "truth/depth (truth: an oracle ablation, never a result) (default: auto)")
-    p.add_argument("--dilate", type=_nonneg_float, metavar="PX", default=None,
+                        f"truth/depth (truth: an oracle ablation, never a result) (default: "
+                        f"{D.disparity})")
+    p.add_argument("--dilate", type=_nonneg_float, metavar="PX", default=D.dilate_px,
                    help="§IV-B2 dilation for precision: keep only cane pixels within PX of "
                         "the cane mask's 2-D skeleton")
-    p.add_argument("--voxel", type=_nonneg_float, metavar="M", default=0.002,
+    p.add_argument("--voxel", type=_nonneg_float, metavar="M", default=D.voxel_m,
                    help="voxel size in metres, one point per voxel and class; 0 keeps all "
-                        "(default: 0.002)")
-    p.add_argument("--overlap-ratio", type=float, default=1.1, metavar="R",
+                        f"(default: {D.voxel_m})")
+    p.add_argument("--overlap-ratio", type=float, default=_off(D.overlap_ratio, 0), metavar="R",
                    help="drop points from cameras R times farther than the nearest camera "
-                        "seeing the region; 0 disables (default: 1.1)")
-    p.add_argument("--silhouette", type=_nonneg_float, default=0.9, metavar="SHARE",
+                        f"seeing the region; 0 disables (default: {_off(D.overlap_ratio, 0)})")
+    p.add_argument("--silhouette", type=_nonneg_float, default=_off(D.silhouette_share, 0),
+                   metavar="SHARE",
                    help="keep cane/cordon/post points that at least SHARE of the scan's other "
                         "images see on a plant pixel of their class map (drops block matching's "
-                        "smeared cane pixels); 0 disables (default: 0.9)")
-    p.add_argument("--free-space", type=int, default=CloudParams.free_space_violations, metavar="N",
+                        f"smeared cane pixels); 0 disables (default: {_off(D.silhouette_share, 0)})")
+    p.add_argument("--free-space", type=int, default=_off(D.free_space_violations, -1),
+                   metavar="N",
                    help="... and that float in front of the surface at most N other images "
                         "see there (their own disparity says they saw through the point); "
-                        f"-1 disables (default: {CloudParams.free_space_violations})")
-    p.add_argument("--min-fragment", type=int, default=50, metavar="N",
+                        f"-1 disables (default: {_off(D.free_space_violations, -1)})")
+    p.add_argument("--min-fragment", type=int, default=D.fragment_min_points, metavar="N",
                    help="drop isolated pieces of plant points (1 cm-connected) with fewer than "
-                        "N points; 0 keeps all (default: 50)")
-    p.add_argument("--statistical-outliers", type=_count_and_number, default=(0, 2.0),
+                        f"N points; 0 keeps all (default: {D.fragment_min_points})")
+    stat = (D.statistical_neighbours, D.statistical_std)
+    p.add_argument("--statistical-outliers", type=_count_and_number, default=stat,
                    metavar="K,STD",
                    help="open3d statistical outlier removal on the plant points: drop points "
                         "whose mean distance to their K nearest exceeds the mean by STD "
-                        "standard deviations; K 0 disables (default: 0,2.0, off)")
-    p.add_argument("--radius-outliers", type=_count_and_number, default=(0, 0.01),
+                        f"standard deviations; K 0 disables (default: {stat[0]},{stat[1]}"
+                        f"{', off' if stat[0] == 0 else ''})")
+    rad = (D.radius_min_points, D.radius_outlier_m)
+    p.add_argument("--radius-outliers", type=_count_and_number, default=rad,
                    metavar="N,M",
                    help="open3d radius outlier removal on the plant points: drop points with "
                         "fewer than N other plant points within M metres; N 0 disables "
-                        "(default: 0,0.01, off)")
+                        f"(default: {rad[0]},{rad[1]}{', off' if rad[0] == 0 else ''})")
     p.add_argument("--no-average", action="store_true",
                    help="keep each plant point where its own image put it (default: moved to "
                         "the mean of the other images' observations that agree with it)")
@@ -83,8 +113,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "post, so they stay out of the skeleton input)")
     p.add_argument("--no-icp", action="store_true",
                    help="keep the stored initial poses (no ICP refinement)")
-    p.add_argument("--pixel-step", type=int, default=1, metavar="N",
-                   help="use every N-th pixel row and column (default: 1)")
+    p.add_argument("--pixel-step", type=int, default=D.pixel_step, metavar="N",
+                   help=f"use every N-th pixel row and column (default: {D.pixel_step})")
     add_workers(p)
     add_scans(p)
     add_dask(p)
@@ -136,20 +166,7 @@ def run(args: argparse.Namespace) -> int:
     out = build_clouds(args.dataset, args.out, masks=args.masks, scans=args.scans,
                        workers=args.workers, overwrite=args.overwrite,
                        scheduler=args.scheduler, shards=args.shards,
-                       keep_shards=args.keep_shards,
-                       labels=args.labels, disparity=args.disparity, dilate_px=args.dilate,
-                       voxel_m=args.voxel, pixel_step=args.pixel_step,
-                       overlap_ratio=args.overlap_ratio if args.overlap_ratio > 0 else None,
-                       silhouette_share=args.silhouette if args.silhouette > 0 else None,
-                       free_space_violations=args.free_space if args.free_space >= 0 else None,
-                       fragment_min_points=args.min_fragment,
-                       statistical_neighbours=args.statistical_outliers[0],
-                       statistical_std=args.statistical_outliers[1],
-                       radius_min_points=args.radius_outliers[0],
-                       radius_outlier_m=args.radius_outliers[1],
-                       multiview_average=not args.no_average,
-                       relabel_post=not args.no_post_geometry,
-                       register=not args.no_icp)
+                       keep_shards=args.keep_shards, **cloud_params(args))
     for d in folders:
         d.mkdir(exist_ok=True)
     summary = {"out": str(out), "scans": []}
